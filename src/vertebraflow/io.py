@@ -1,0 +1,137 @@
+"""File I/O shared by every stage.
+
+Every writer goes through :func:`atomic_output`: the file is written beside its
+target under a temporary name and renamed into place only once complete, so an
+interrupted job never leaves a half-written file that looks finished.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+@contextlib.contextmanager
+def atomic_output(path, suffix=None):
+    """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
+
+    The temporary name keeps the target's suffix (e.g. ``.nii.gz``) so writers that
+    pick the format from the extension still work.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix is None:
+        suffix = "".join(path.suffixes) or ".tmp"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_image(image, path):
+    """Write a SimpleITK image atomically (format from the extension, compressed)."""
+    import SimpleITK as sitk
+
+    with atomic_output(path) as tmp:
+        sitk.WriteImage(image, str(tmp), useCompression=True)
+
+
+def read_image(path):
+    import SimpleITK as sitk
+
+    return sitk.ReadImage(str(path))
+
+
+def write_json(obj, path):
+    with atomic_output(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def read_json(path):
+    return json.loads(Path(path).read_text())
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_tsv(df, path):
+    """Write a pandas DataFrame as TSV atomically (no index)."""
+    with atomic_output(path) as tmp:
+        df.to_csv(tmp, sep="\t", index=False, float_format="%.6g")
+
+
+def write_ply(path, vertices, faces, normals=None, point_data=None):
+    """Write a triangle mesh as binary PLY (opens in 3D Slicer, ParaView, MeshLab).
+
+    ``vertices`` are patient coordinates in mm (LPS); ``normals`` (N, 3) are written
+    as the standard ``nx, ny, nz`` vertex properties; ``point_data`` maps extra
+    per-vertex property names to (N,) arrays (e.g. an integer ``level`` label).
+    """
+    import meshio
+
+    data = {}
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float32)
+        data.update(nx=normals[:, 0], ny=normals[:, 1], nz=normals[:, 2])
+    for name, values in (point_data or {}).items():
+        data[name] = np.asarray(values)
+    mesh = meshio.Mesh(
+        np.asarray(vertices, dtype=np.float64),
+        [("triangle", np.asarray(faces, dtype=np.int32))],
+        point_data=data,
+    )
+    with atomic_output(path) as tmp:
+        meshio.write(tmp, mesh, file_format="ply", binary=True)
+        _strip_ply_timestamp(tmp)
+
+
+def _strip_ply_timestamp(path):
+    # meshio stamps the write time into the header; drop it so reruns are bitwise equal.
+    raw = Path(path).read_bytes()
+    end = raw.index(b"end_header")
+    header = b"\n".join(line for line in raw[:end].split(b"\n") if not line.startswith(b"comment Created by meshio"))
+    Path(path).write_bytes(header + raw[end:])
+
+
+def read_ply(path):
+    """Read a triangle mesh; returns (vertices (N,3) float64, faces (M,3) int64)."""
+    import meshio
+
+    mesh = meshio.read(path, file_format="ply")
+    faces = mesh.cells_dict["triangle"]
+    return np.asarray(mesh.points, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+
+
+def write_vtu(path, nodes, tets, cell_data=None):
+    """Write a tetrahedral mesh as VTK XML unstructured grid (ParaView, meshio)."""
+    import meshio
+
+    mesh = meshio.Mesh(
+        np.asarray(nodes, dtype=np.float64),
+        [("tetra", np.asarray(tets, dtype=np.int64))],
+        cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()},
+    )
+    with atomic_output(path) as tmp:
+        meshio.write(tmp, mesh, file_format="vtu")
+
+
+def read_vtu(path):
+    """Read a tetrahedral mesh; returns (nodes (N,3), tets (M,4))."""
+    import meshio
+
+    mesh = meshio.read(path)
+    return np.asarray(mesh.points, dtype=np.float64), np.asarray(mesh.cells_dict["tetra"], dtype=np.int64)

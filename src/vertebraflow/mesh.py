@@ -1,0 +1,187 @@
+"""Triangle-mesh helpers: VTK conversion, topology checks, area, volume, distances.
+
+Meshes travel between modules as plain arrays: ``vertices`` (N, 3) float64 in patient
+mm (LPS) and ``faces`` (M, 3) integer vertex indices, counter-clockwise seen from
+outside (so the right-hand normal points outward and the signed volume is positive).
+"""
+from __future__ import annotations
+
+import numpy as np
+from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkPoints
+from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+
+
+def to_polydata(vertices, faces) -> vtkPolyData:
+    """Arrays -> vtkPolyData (triangles)."""
+    pts = vtkPoints()
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(vertices, dtype=np.float64), deep=True))
+    faces = np.asarray(faces, dtype=np.int64)
+    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
+    cells = vtkCellArray()
+    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
+                  numpy_to_vtkIdTypeArray(faces.ravel().copy(), deep=True))
+    pd = vtkPolyData()
+    pd.SetPoints(pts)
+    pd.SetPolys(cells)
+    return pd
+
+
+def from_polydata(pd: vtkPolyData):
+    """vtkPolyData of triangles -> (vertices, faces)."""
+    if pd.GetNumberOfPoints() == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    vertices = vtk_to_numpy(pd.GetPoints().GetData()).astype(np.float64)
+    polys = pd.GetPolys()
+    conn = vtk_to_numpy(polys.GetConnectivityArray()).astype(np.int64)
+    offsets = vtk_to_numpy(polys.GetOffsetsArray()).astype(np.int64)
+    if len(conn) and not np.all(np.diff(offsets) == 3):
+        raise ValueError("mesh has non-triangle polygons; triangulate first")
+    return vertices, conn.reshape(-1, 3)
+
+
+def edge_face_counts(faces):
+    """Unique undirected edges (E, 2) and how many faces share each."""
+    f = np.asarray(faces, dtype=np.int64)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    return uniq, counts
+
+
+def is_watertight(faces) -> bool:
+    """Closed 2-manifold edges: every edge is shared by exactly two faces."""
+    if len(faces) == 0:
+        return False
+    _, counts = edge_face_counts(faces)
+    return bool(np.all(counts == 2))
+
+
+def is_consistently_oriented(faces) -> bool:
+    """Every directed edge appears once: neighbouring faces agree on orientation."""
+    f = np.asarray(faces, dtype=np.int64)
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return len(np.unique(directed, axis=0)) == len(directed)
+
+
+def topology(vertices, faces) -> dict:
+    """MeshLab's topological measures (non-manifold edges/vertices, boundary edges, genus).
+
+    pymeshlab is used rather than hand-written fan walking: it is the reference
+    implementation MeshLab users check their meshes with.
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32)))
+    t = ms.get_topological_measures()
+    return {
+        "non_manifold_edges": int(t["non_two_manifold_edges"]),
+        "non_manifold_vertices": int(t["non_two_manifold_vertices"]),
+        "boundary_edges": int(t["boundary_edges"]),
+        "components": int(t["connected_components_number"]),
+        "genus": int(t["genus"]),
+    }
+
+
+def is_closed_manifold(vertices, faces) -> bool:
+    """Watertight, edge- and vertex-manifold, consistently oriented."""
+    t = topology(vertices, faces)
+    return (t["non_manifold_edges"] == 0 and t["non_manifold_vertices"] == 0
+            and t["boundary_edges"] == 0 and is_consistently_oriented(faces))
+
+
+def surface_area(vertices, faces) -> float:
+    v = np.asarray(vertices)[np.asarray(faces)]
+    return float(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+
+
+def signed_volume(vertices, faces) -> float:
+    """Enclosed volume (mm^3) by the divergence theorem; positive for outward faces."""
+    v = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+
+def vertex_normals(vertices, faces):
+    """Area-weighted unit vertex normals (outward for outward-oriented faces)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(norm > 0, norm, 1.0)
+
+
+def orient_outward(vertices, faces):
+    """Flip all faces if the mesh's signed volume is negative (inward normals)."""
+    faces = np.asarray(faces)
+    if signed_volume(vertices, faces) < 0:
+        faces = faces[:, ::-1].copy()
+    return faces
+
+
+def point_to_surface_distance(points, vertices, faces):
+    """Unsigned distance (mm) from each point to the closest point of the triangle surface."""
+    return _distance_filter(points, to_polydata(vertices, faces))
+
+
+def _distance_filter(points, target_pd):
+    # vtkImplicitPolyDataDistance gives the exact closest-point distance to triangles,
+    # vectorised over a whole point array in C++.
+    from vtkmodules.vtkCommonCore import vtkDoubleArray
+    from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
+
+    dist = vtkImplicitPolyDataDistance()
+    dist.SetInput(target_pd)
+    inp = numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True)
+    out = vtkDoubleArray()
+    dist.FunctionValue(inp, out)
+    return np.abs(vtk_to_numpy(out).astype(np.float64))
+
+
+def sample_surface(vertices, faces, density_per_mm2=1.0, seed=0):
+    """Vertices + face centres + deterministic area-weighted random samples of a surface."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    n = int(max(1, area.sum() * density_per_mm2))
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(f), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    samples = (1 - s)[:, None] * tri[idx, 0] + (s * (1 - r2))[:, None] * tri[idx, 1] + (s * r2)[:, None] * tri[idx, 2]
+    return np.concatenate([v[np.unique(f)], tri.mean(axis=1), samples])
+
+
+def hausdorff(mesh_a, mesh_b, density_per_mm2=1.0):
+    """Symmetric surface distance between two triangle meshes.
+
+    Each surface is sampled (vertices, face centres, area-weighted points) and the
+    point-to-surface distance to the other is taken (exact closest point on triangles).
+    Returns dict with ``max`` (symmetric Hausdorff), ``mean`` (mean of both directions),
+    ``a_to_b_max`` and ``b_to_a_max`` in mm.
+    """
+    (va, fa), (vb, fb) = mesh_a, mesh_b
+    dab = _distance_filter(sample_surface(va, fa, density_per_mm2), to_polydata(vb, fb))
+    dba = _distance_filter(sample_surface(vb, fb, density_per_mm2), to_polydata(va, fa))
+    return {
+        "max": float(max(dab.max(), dba.max())),
+        "mean": float(0.5 * (dab.mean() + dba.mean())),
+        "a_to_b_max": float(dab.max()),
+        "b_to_a_max": float(dba.max()),
+    }
+
+
+def mesh_summary(vertices, faces) -> dict:
+    """Counts, area, enclosed volume and topology flags, as written to the stage TSVs."""
+    return {
+        "vertices": int(len(vertices)),
+        "faces": int(len(faces)),
+        "area_mm2": surface_area(vertices, faces),
+        "volume_mm3": signed_volume(vertices, faces),
+        "watertight": is_watertight(faces),
+        "oriented": is_consistently_oriented(faces),
+        **topology(vertices, faces),
+    }
