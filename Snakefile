@@ -1,0 +1,23 @@
+# vertebraflow: CT DICOM of vertebrae -> standard 3D models (marching cubes and
+# constrained Delaunay tetrahedralization), decimated for personalisation.
+# Stages live in workflow/rules/*.smk; each rule calls a tested function of the
+# vertebraflow package (src/vertebraflow) through a thin script in workflow/scripts.
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+configfile: "config/config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/ingest.smk"
+include: "workflow/rules/segment.smk"
+include: "workflow/rules/mesh.smk"
+include: "workflow/rules/tables.smk"
+
+
+rule all:
+    input:
+        all_outputs(),
+    default_target: True

@@ -1,0 +1,26 @@
+# vertebraflow configuration; every key and its default is documented in
+# workflow/schemas/config.schema.yaml (missing keys take the schema's default).
+vertebrae: config/vertebrae.tsv   # standard-model sheet
+subjects: config/subjects.tsv     # subject sheet (personalisation)
+
+roi:
+  margin_mm: 10          # around the label's bounding box
+
+resample_mm: 0.5         # isotropic grid (mm) for thresholding and meshing; null = scan grid
+
+segmentation:
+  levels: 5              # multilevel Otsu thresholds, as in the paper
+  bone_classes: 2        # top classes of the multilevel Otsu that are bone
+  label_dilation_mm: 3
+
+marching_cubes:
+  smoothing_iterations: 15
+  passband: 0.1
+
+cdt:
+  poisson_depth: 8
+  edge_length_mm: 1.0
+  quality: 1.2           # TetGen radius-edge bound
+
+decimate:
+  target_vertices: 500

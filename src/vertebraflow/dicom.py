@@ -1,0 +1,282 @@
+"""Read one CT DICOM series into a HU volume with exact patient geometry.
+
+Everything downstream (thresholds in HU, meshes in mm) trusts this stage, so it
+refuses anything it cannot represent exactly -- mixed series, missing or uneven
+slices, gantry tilt, multi-frame objects -- instead of guessing. Geometry is
+taken from Image Position/Orientation (Patient) only, in LPS millimetres, the
+frame SimpleITK uses; slice order comes from the positions, never from file
+names or InstanceNumber. Patient-identifying attributes are never copied out.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pydicom
+from pydicom.errors import InvalidDicomError
+
+logger = logging.getLogger("vertebraflow.dicom")
+
+DICOMDIR_SOP_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
+MAX_TILT_DEG = 0.5                            # stacking direction vs. slice normal
+GAP_RTOL, GAP_ATOL_MM = 0.01, 0.01            # allowed deviation of a slice gap
+PLANE_ATOL = 1e-4                             # pixel spacing (mm) / direction cosines
+
+
+class DicomError(ValueError):
+    """A series that cannot be turned into a regular HU volume without guessing."""
+
+
+def read_series(folder, series_uid=None):
+    """Read one CT series from ``folder`` as a HU volume with patient geometry.
+
+    Parameters
+    ----------
+    folder : path
+        Directory holding the slices (file names and order are irrelevant;
+        non-DICOM files, DICOMDIR and objects without pixels are skipped).
+    series_uid : str, optional
+        SeriesInstanceUID to read when the folder holds several series.
+
+    Returns
+    -------
+    image : SimpleITK.Image
+        HU values (int16 when the rescale is integral and fits, else float32),
+        spacing (dx, dy, slice gap), origin = first slice's position and
+        direction = [row cosines, column cosines, slice normal] as columns.
+    geometry : dict
+        JSON-serialisable description of the grid and series (no patient data).
+
+    Raises
+    ------
+    DicomError
+        For every series that would need guessing (see module docstring).
+    """
+    import SimpleITK as sitk
+
+    folder = Path(folder)
+    headers = _scan(folder)
+    uid, files = _select_series(folder, headers, series_uid)
+    for path, ds in files:
+        _check_single_ct_frame(path, ds)
+    rows, cols, (dy, dx), iop = _common_plane(files)
+    row_cos, col_cos = iop[:3], iop[3:]
+    normal = np.cross(row_cos, col_cos)
+    files, ipp, proj = _order_and_check_stack(folder, files, normal)
+    gap = float((proj[-1] - proj[0]) / (len(proj) - 1))
+
+    slopes = [float(_required(p, ds, "RescaleSlope")) for p, ds in files]
+    intercepts = [float(_required(p, ds, "RescaleIntercept")) for p, ds in files]
+    volume = _read_pixels(files, rows, cols, slopes, intercepts)
+
+    image = sitk.GetImageFromArray(volume)
+    image.SetSpacing((dx, dy, gap))
+    image.SetOrigin(tuple(float(v) for v in ipp[0]))
+    direction = np.column_stack([row_cos, col_cos, normal])
+    image.SetDirection(tuple(float(v) for v in direction.ravel()))
+
+    first = files[0][1]
+    syntaxes = sorted({str(ds.file_meta.get("TransferSyntaxUID", "")) for _, ds in files})
+    geometry = {
+        "pixel_spacing": [dx, dy],
+        "slice_gap": gap,
+        "spacing": [dx, dy, gap],
+        "origin": [float(v) for v in ipp[0]],
+        "direction": [float(v) for v in direction.ravel()],
+        "size": [cols, rows, len(files)],
+        "slice_count": len(files),
+        "slice_positions": [float(v) for v in proj],
+        "series_instance_uid": uid,
+        "transfer_syntax_uid": ",".join(syntaxes),
+        "modality": "CT",
+        "manufacturer": str(first.get("Manufacturer", "") or ""),
+        "series_description": str(first.get("SeriesDescription", "") or ""),
+        "rescale_slope": _uniform(slopes),
+        "rescale_intercept": _uniform(intercepts),
+        "bits_stored": int(first.get("BitsStored", 0) or 0),
+        "dtype": str(volume.dtype),
+        "frame": "LPS",
+        "units": "mm",
+    }
+    return image, geometry
+
+
+def paper_point_cloud_coordinates(geometry, k, l, slice_index):
+    """Patient coordinates (mm, LPS) of voxel indices, the paper's eq. 1-4.
+
+    The paper writes X = ref_x + k * pixelspace_x, Y = ref_y + l * pixelspace_y
+    and Z = Z_k (the slice position); for an oblique scan the same mapping is
+    ``origin + D @ (spacing * [k, l, slice_index])`` with D the direction
+    cosines, which this evaluates. Arguments broadcast against each other and
+    may be fractional; the result has shape ``broadcast_shape + (3,)``.
+    """
+    index = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (k, l, slice_index))), axis=-1)
+    d = np.asarray(geometry["direction"], dtype=float).reshape(3, 3)
+    scaled = index * np.asarray(geometry["spacing"], dtype=float)
+    return np.asarray(geometry["origin"], dtype=float) + scaled @ d.T
+
+
+# --- helpers -----------------------------------------------------------------
+
+
+def _scan(folder):
+    """Headers (no pixels) of every DICOM image object directly in ``folder``."""
+    if not folder.is_dir():
+        raise DicomError(f"{folder}: DICOM folder does not exist (expected a directory of CT slices)")
+    entries = sorted(p for p in folder.iterdir() if p.is_file())
+    if not entries:
+        raise DicomError(f"{folder}: folder is empty (expected CT DICOM slices)")
+    headers = []
+    for path in entries:
+        try:
+            ds = pydicom.dcmread(path, stop_before_pixels=True)
+        except InvalidDicomError:
+            logger.warning("%s: skipped, not a DICOM file", path)
+            continue
+        except Exception as exc:  # truncated / malformed header
+            raise DicomError(f"{path}: corrupt DICOM header ({type(exc).__name__}: {exc})") from exc
+        if str(ds.file_meta.get("MediaStorageSOPClassUID", "")) == DICOMDIR_SOP_CLASS or "DirectoryRecordSequence" in ds:
+            logger.warning("%s: skipped, DICOMDIR (index file, no image)", path)
+        elif "Rows" not in ds or "Columns" not in ds:
+            logger.warning("%s: skipped, DICOM object without pixel data (SOP class %s)", path, ds.get("SOPClassUID", "?"))
+        else:
+            headers.append((path, ds))
+    if not headers:
+        raise DicomError(f"{folder}: no DICOM image found among {len(entries)} file(s)")
+    return headers
+
+
+def _select_series(folder, headers, series_uid):
+    """The files of one SeriesInstanceUID; refuses to pick among several itself."""
+    series = {}
+    for path, ds in headers:
+        series.setdefault(str(ds.get("SeriesInstanceUID", "") or ""), []).append((path, ds))
+    if series_uid is None and len(series) > 1:
+        raise DicomError(f"{folder}: {len(series)} series found, pass series_uid to choose one:\n" + _describe(series))
+    uid = next(iter(series)) if series_uid is None else str(series_uid)
+    if uid not in series:
+        raise DicomError(f"{folder}: series_uid {uid!r} not found; available:\n" + _describe(series))
+    if uid == "":
+        logger.warning("%s: SeriesInstanceUID is empty; reading the %d slices without one as one series", folder, len(series[uid]))
+    return uid, series[uid]
+
+
+def _describe(series):
+    return "\n".join(
+        f"  SeriesInstanceUID={uid!r} SeriesDescription={str(files[0][1].get('SeriesDescription', '') or '')!r} slices={len(files)}"
+        for uid, files in series.items()
+    )
+
+
+def _check_single_ct_frame(path, ds):
+    modality = str(ds.get("Modality", "") or "")
+    if modality != "CT":
+        raise DicomError(f"{path}: Modality is {modality!r}, expected 'CT' (HU thresholds need CT)")
+    frames = int(ds.get("NumberOfFrames", 1) or 1)
+    if frames > 1:
+        raise DicomError(f"{path}: multi-frame object (NumberOfFrames={frames}); expected one slice per file")
+    samples = int(ds.get("SamplesPerPixel", 1) or 1)
+    if samples != 1:
+        raise DicomError(f"{path}: SamplesPerPixel={samples}, expected 1 (greyscale CT)")
+
+
+def _common_plane(files):
+    """Rows, Columns, PixelSpacing [dy, dx] and IOP, which must agree on every slice."""
+    p0, ds0 = files[0]
+    rows, cols = int(ds0.Rows), int(ds0.Columns)
+    spacing = _floats(p0, ds0, "PixelSpacing", 2)
+    iop = _floats(p0, ds0, "ImageOrientationPatient", 6)
+    row_cos, col_cos = iop[:3], iop[3:]
+    if not (np.isclose(np.linalg.norm(row_cos), 1, atol=1e-3) and np.isclose(np.linalg.norm(col_cos), 1, atol=1e-3)
+            and abs(row_cos @ col_cos) < 1e-3):
+        raise DicomError(f"{p0}: ImageOrientationPatient {iop.tolist()} is not two orthogonal unit vectors")
+    if np.any(spacing <= 0):
+        raise DicomError(f"{p0}: PixelSpacing {spacing.tolist()} must be positive")
+    for path, ds in files[1:]:
+        if (int(ds.Rows), int(ds.Columns)) != (rows, cols):
+            raise DicomError(f"{path}: Rows x Columns {ds.Rows}x{ds.Columns}, expected {rows}x{cols} as in {p0.name}")
+        for name, ref in (("PixelSpacing", spacing), ("ImageOrientationPatient", iop)):
+            value = _floats(path, ds, name, ref.size)
+            if not np.allclose(value, ref, rtol=0, atol=PLANE_ATOL):
+                raise DicomError(f"{path}: {name} {value.tolist()}, expected {ref.tolist()} as in {p0.name}")
+    return rows, cols, (float(spacing[0]), float(spacing[1])), iop
+
+
+def _order_and_check_stack(folder, files, normal):
+    """Sort slices along the normal; refuse duplicates, uneven gaps and tilt."""
+    if len(files) < 2:
+        raise DicomError(f"{folder}: series has {len(files)} slice, expected at least 2 for a volume")
+    ipp = np.array([_floats(p, ds, "ImagePositionPatient", 3) for p, ds in files])
+    proj = ipp @ normal
+    order = np.argsort(proj, kind="stable")
+    files, ipp, proj = [files[i] for i in order], ipp[order], proj[order]
+    gaps = np.diff(proj)
+    dup = np.flatnonzero(gaps < GAP_ATOL_MM)
+    if dup.size:
+        i = dup[0]
+        raise DicomError(f"{folder}: two slices at the same position {proj[i]:.4f} mm along the normal "
+                         f"({files[i][0].name}, {files[i + 1][0].name}); expected one slice per position")
+    nominal = float(np.median(gaps))
+    bad = np.flatnonzero(np.abs(gaps - nominal) > max(GAP_RTOL * nominal, GAP_ATOL_MM))
+    if bad.size:
+        where = "; ".join(f"{gaps[i]:.4f} mm between {proj[i]:.4f} and {proj[i + 1]:.4f} mm" for i in bad[:5])
+        raise DicomError(f"{folder}: non-uniform slice gaps (missing slice or uneven spacing): {where}; "
+                         f"expected {nominal:.4f} mm everywhere")
+    # Gantry tilt: positions drift in-plane as they advance along the normal.
+    along = proj - proj[0]
+    drift = np.linalg.norm(ipp - ipp[0] - along[:, None] * normal, axis=1)
+    tilt = np.degrees(np.arctan2(drift[1:], along[1:]))
+    if tilt.max() > MAX_TILT_DEG:
+        i = int(np.argmax(tilt)) + 1
+        raise DicomError(f"{folder}: gantry tilt / sheared stack, {tilt.max():.2f} deg between the slice normal and "
+                         f"the stacking direction ({files[0][0].name} -> {files[i][0].name}); expected <= "
+                         f"{MAX_TILT_DEG} deg (a sheared grid cannot be represented by origin/spacing/direction)")
+    return files, ipp, proj
+
+
+def _read_pixels(files, rows, cols, slopes, intercepts):
+    """Decode every slice and apply its own rescale; int16 when exact, else float32."""
+    integral = all(float(v).is_integer() for v in slopes + intercepts)
+    volume = np.empty((len(files), rows, cols), dtype=np.int32 if integral else np.float32)
+    for z, (path, _) in enumerate(files):
+        try:
+            ds = pydicom.dcmread(path)
+            if "PixelData" not in ds:
+                raise ValueError("no Pixel Data element")
+            stored = ds.pixel_array
+        except Exception as exc:
+            raise DicomError(f"{path}: cannot decode pixel data ({type(exc).__name__}: {exc})") from exc
+        if stored.shape != (rows, cols):
+            raise DicomError(f"{path}: pixel array shape {stored.shape}, expected {(rows, cols)}")
+        if integral:
+            volume[z] = stored.astype(np.int32) * int(slopes[z]) + int(intercepts[z])
+        else:
+            volume[z] = stored * slopes[z] + intercepts[z]
+    if integral:
+        info = np.iinfo(np.int16)
+        fits = info.min <= volume.min() and volume.max() <= info.max
+        volume = volume.astype(np.int16 if fits else np.float32)
+    return volume
+
+
+def _required(path, ds, name):
+    value = ds.get(name)
+    if value is None or value == "":
+        raise DicomError(f"{path}: required attribute {name} is missing or empty")
+    return value
+
+
+def _floats(path, ds, name, n):
+    value = _required(path, ds, name)
+    try:
+        arr = np.array([float(v) for v in value], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DicomError(f"{path}: {name} {value!r} is not numeric") from exc
+    if arr.size != n:
+        raise DicomError(f"{path}: {name} has {arr.size} values {arr.tolist()}, expected {n}")
+    return arr
+
+
+def _uniform(values):
+    return values[0] if len(set(values)) == 1 else values

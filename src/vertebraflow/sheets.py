@@ -1,0 +1,160 @@
+"""Sample sheets: read a TSV, validate every row against its JSON schema, refuse up front.
+
+All problems of a sheet are collected and raised together in one :class:`SheetError`,
+each naming the sheet, the row (1-based data row, as a spreadsheet shows it: header is
+row 1) and the column, so a user fixes the whole sheet in one go before any job runs.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import jsonschema
+import pandas as pd
+import yaml
+
+
+class SheetError(ValueError):
+    """A sample sheet is invalid; the message lists every problem found."""
+
+
+def _load_schema(schema_path):
+    return yaml.safe_load(Path(schema_path).read_text())
+
+
+def _typed_row(row: dict, schema: dict) -> dict:
+    """Drop empty cells and convert cells to the types the schema asks for."""
+    out = {}
+    for key, value in row.items():
+        value = value.strip() if isinstance(value, str) else value
+        if value == "" or value is None:
+            continue
+        kind = schema.get("properties", {}).get(key, {}).get("type")
+        if kind == "integer":
+            try:
+                value = int(value)
+            except ValueError:
+                pass  # left as a string: the schema check reports it with the column name
+        elif kind == "number":
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        out[key] = value
+    return out
+
+
+def read_sheet(path, schema_path, id_column):
+    """Read and validate a TSV sheet; return a list of row dicts (empty cells dropped).
+
+    Raises :class:`SheetError` listing every schema error and duplicate id.
+    """
+    rows, problems = read_rows(path, schema_path, id_column)
+    raise_problems(path, problems)
+    return rows
+
+
+def raise_problems(path, problems):
+    if problems:
+        raise SheetError(f"sheet {path} has {len(problems)} problem(s):\n  - " + "\n  - ".join(problems))
+
+
+def read_rows(path, schema_path, id_column):
+    """Rows of a TSV sheet and the list of its schema problems (row, column, message)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SheetError(f"sheet {path}: file not found")
+    schema = _load_schema(schema_path)
+    table = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False, comment=None)
+    validator = jsonschema.Draft202012Validator(schema)
+    problems, rows, seen = [], [], {}
+    unknown = [c for c in table.columns if c not in schema.get("properties", {})]
+    if unknown:
+        problems.append(f"unknown column(s) {unknown}; expected some of {list(schema['properties'])}")
+    for i, raw in enumerate(table.to_dict("records"), start=2):
+        row = _typed_row(raw, schema)
+        where = f"row {i}" + (f" ({id_column}={row[id_column]!r})" if id_column in row else "")
+        for err in sorted(validator.iter_errors(row), key=lambda e: list(e.path)):
+            column = ".".join(str(p) for p in err.path) or _missing_column(err)
+            problems.append(f"{where}, column {column!r}: {err.message}")
+        ident = row.get(id_column)
+        if ident is not None:
+            if ident in seen:
+                problems.append(f"{where}: duplicate {id_column} {ident!r} (first at row {seen[ident]})")
+            seen.setdefault(ident, i)
+        row["_row"] = i
+        rows.append(row)
+    if not rows and not problems:
+        problems.append("the sheet has no rows")
+    return rows, problems
+
+
+def _missing_column(err):
+    if err.validator in ("required", "dependentRequired"):
+        return err.message.split("'")[1] if "'" in err.message else err.validator
+    return "(row)"
+
+
+def check_files(rows, sheet_path, columns, kind="path"):
+    """Problems for sheet cells naming files or folders that do not exist."""
+    problems = []
+    for row in rows:
+        for column, want_dir in columns.items():
+            value = row.get(column)
+            if value is None:
+                continue
+            p = Path(value)
+            ok = p.is_dir() if want_dir else p.is_file()
+            if not ok:
+                what = "folder" if want_dir else "file"
+                problems.append(f"row {row['_row']} ({row.get('level', row.get('subject'))}), column {column!r}: "
+                                f"{what} {value!r} not found")
+    return problems
+
+
+def load_vertebrae(path, schema_path):
+    """The standard-model sheet, validated; returns {level: row}.
+
+    Beyond the schema: each row needs either a label map + label or a crop box,
+    its DICOM folder and label map must exist, and the label must be in the map.
+    """
+    rows, problems = read_rows(path, schema_path, "level")
+    problems += check_files(rows, path, {"dicom": True, "label_map": False})
+    for row in rows:
+        if "label_map" not in row and "crop_mm" not in row:
+            problems.append(f"row {row['_row']} ({row['level']}): give either label_map+label or crop_mm "
+                            "to isolate one vertebra")
+        if "crop_mm" in row:
+            try:
+                box = [float(v) for v in row["crop_mm"].split(",")]
+            except ValueError:
+                continue  # reported by the schema's pattern
+            if len(box) == 6 and not (box[0] < box[1] and box[2] < box[3] and box[4] < box[5]):
+                problems.append(f"row {row['_row']} ({row['level']}), column 'crop_mm': "
+                                f"{row['crop_mm']!r} must be xmin<xmax, ymin<ymax, zmin<zmax (mm, LPS)")
+            row["crop_mm"] = box
+    problems += _check_labels_present(rows)
+    raise_problems(path, problems)
+    return {row["level"]: row for row in rows}
+
+
+def _check_labels_present(rows):
+    import numpy as np
+    import SimpleITK as sitk
+
+    problems, cache = [], {}
+    for row in rows:
+        lm = row.get("label_map")
+        if lm is None or not isinstance(row.get("label"), int) or not Path(lm).is_file():
+            continue
+        if lm not in cache:
+            try:
+                cache[lm] = set(np.unique(sitk.GetArrayViewFromImage(sitk.ReadImage(lm))).tolist())
+            except RuntimeError as exc:
+                problems.append(f"row {row['_row']} ({row['level']}), column 'label_map': cannot read {lm!r}: {exc}")
+                cache[lm] = None
+                continue
+        if cache[lm] is not None and row["label"] not in cache[lm]:
+            labels = sorted(v for v in cache[lm] if v)
+            problems.append(f"row {row['_row']} ({row['level']}), column 'label': label {row['label']} is not in "
+                            f"{lm!r} (it holds {labels})")
+    return problems

@@ -1,0 +1,181 @@
+"""One function per workflow stage: read the stage's inputs, call the algorithm
+modules, write the outputs atomically. The Snakemake rule scripts only call these,
+so every stage runs (and is tested) without Snakemake too.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pandas as pd
+
+from . import io, mesh
+
+log = logging.getLogger("vertebraflow")
+
+
+def ingest(folder, volume_path, geometry_path, series_uid=None):
+    """DICOM series -> ``volume.nii.gz`` (HU) + ``geometry.json`` (no patient identifiers)."""
+    from .dicom import read_series
+
+    t0 = time.perf_counter()
+    image, geometry = read_series(folder, series_uid=series_uid)
+    geometry["seconds"] = time.perf_counter() - t0
+    io.write_image(image, volume_path)
+    io.write_json(geometry, geometry_path)
+    log.info("ingested %d slices %s from %s", geometry["slice_count"], geometry["size"], folder)
+
+
+def make_roi(volume_path, roi_path, label_map=None, label=None, crop_mm=None, margin_mm=10.0, resample_mm=None):
+    """Crop the HU volume to one vertebra's region and resample it to the meshing grid."""
+    from . import segment as seg
+
+    image = io.read_image(volume_path)
+    if label_map is not None:
+        roi = seg.crop_to_label(image, io.read_image(label_map), int(label), margin_mm)
+    elif crop_mm is not None:
+        roi = seg.crop_to_box(image, crop_mm)
+    else:
+        roi = image
+    roi = seg.resample(roi, resample_mm)
+    io.write_image(roi, roi_path)
+    log.info("roi %s voxels at %s mm", roi.GetSize(), roi.GetSpacing())
+
+
+def segment(roi_path, outputs, level, label_map=None, label=None, levels=5, bone_classes=2, label_dilation_mm=3.0):
+    """Thresholds, masks, isolated vertebra and the per-slice area / Dice table."""
+    from . import segment as seg
+
+    roi = io.read_image(roi_path)
+    t0 = time.perf_counter()
+    th = seg.threshold_masks(roi, n_levels=levels, bone_classes=bone_classes)
+    label_img = io.read_image(label_map) if label_map is not None else None
+    mask = seg.isolate_vertebra(th["multilevel_mask"], label_map=label_img, label=label,
+                                label_dilation_mm=label_dilation_mm)
+    seconds = time.perf_counter() - t0
+
+    table = seg.segmentation_table(th["binary_mask"], th["multilevel_mask"], mask)
+    summary = {
+        "level": level,
+        "binary_threshold_hu": float(th["binary_threshold"]),
+        "multilevel_thresholds_hu": [float(t) for t in th["multilevel_thresholds"]],
+        "levels": levels,
+        "bone_classes": bone_classes,
+        "dice_binary_vs_multilevel": seg.dice(th["binary_mask"], th["multilevel_mask"]),
+        "seconds": seconds,
+    }
+    totals = table[table["slice"] == "total"].iloc[0]
+    for col in ("binary_px", "binary_mm2", "multilevel_px", "multilevel_mm2", "mask_px", "mask_mm2"):
+        summary[f"{col}_total"] = float(totals[col])
+    summary["mask_volume_mm3"] = float(np.prod(mask.GetSpacing()) * summary["mask_px_total"])
+    if label_img is not None:
+        summary["dice_vs_reference"] = seg.dice_against_label(mask, label_img, int(label))
+    io.write_image(th["binary_mask"], outputs.binary)
+    io.write_image(th["multilevel_mask"], outputs.multilevel)
+    io.write_image(mask, outputs.mask)
+    io.write_tsv(table, outputs.table)
+    io.write_json(summary, outputs.summary)
+    log.info("segmentation %s", {k: v for k, v in summary.items() if not isinstance(v, list)})
+
+
+def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=15, passband=0.1, threads=1):
+    """Isolated mask -> ``mc.ply`` with outward normals + stats (faces, vertices, seconds, area, volume)."""
+    from .surface import marching_cubes as mc
+
+    m = io.read_image(mask_path)
+    t0 = time.perf_counter()
+    v, f = mc(m, smoothing_iterations=smoothing_iterations, passband=passband)
+    seconds = time.perf_counter() - t0
+    stats = mesh.mesh_summary(v, f) | {"seconds": seconds}
+    stats["mask_volume_mm3"] = float(np.prod(m.GetSpacing()) * _count(m))
+    io.write_ply(mesh_path, v, f, normals=mesh.vertex_normals(v, f))
+    io.write_json(stats, stats_path)
+    log.info("marching cubes %s", stats)
+
+
+def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=8, edge_length_mm=1.0, quality=1.2):
+    """Isolated mask -> contour point cloud -> surface -> TetGen CDT (``cdt.vtu``, ``cdt_surface.ply``)."""
+    from .cdt import build_cdt
+
+    m = io.read_image(mask_path)
+    result = build_cdt(m, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm, quality=quality)
+    nodes, tets = result["nodes"], result["tets"]
+    sv, sf = result["surface_vertices"], result["surface_faces"]
+    io.write_vtu(tets_path, nodes, tets)
+    io.write_ply(surface_path, sv, sf, normals=mesh.vertex_normals(sv, sf))
+    stats = dict(result["stats"])
+    stats["mask_volume_mm3"] = float(np.prod(m.GetSpacing()) * _count(m))
+    io.write_json(stats, stats_path)
+    log.info("cdt %s", stats)
+
+
+def decimate(mesh_path, out_path, stats_path, target_vertices=500):
+    """Full surface -> a few hundred vertices, watertight and manifold, with its Hausdorff error."""
+    from .decimate import decimate as dec
+
+    v, f = io.read_ply(mesh_path)
+    t0 = time.perf_counter()
+    dv, df = dec(v, f, target_vertices=target_vertices)
+    seconds = time.perf_counter() - t0
+    err = mesh.hausdorff((v, f), (dv, df))
+    stats = mesh.mesh_summary(dv, df) | {
+        "seconds": seconds, "source_vertices": len(v), "source_faces": len(f),
+        "hausdorff_max_mm": err["max"], "hausdorff_mean_mm": err["mean"],
+    }
+    io.write_ply(out_path, dv, df, normals=mesh.vertex_normals(dv, df))
+    io.write_json(stats, stats_path)
+    log.info("decimated %s", stats)
+
+
+def compare_meshes(mc_path, cdt_path, out_path):
+    """Symmetric Hausdorff distance between the two standard surfaces (mm)."""
+    a, b = io.read_ply(mc_path), io.read_ply(cdt_path)
+    d = mesh.hausdorff(a, b)
+    io.write_json({"hausdorff_max_mm": d["max"], "hausdorff_mean_mm": d["mean"],
+                   "mc_to_cdt_max_mm": d["a_to_b_max"], "cdt_to_mc_max_mm": d["b_to_a_max"]}, out_path)
+    log.info("mc vs cdt %s", d)
+
+
+def tables(levels, inputs, mesh_comparison, segmentation):
+    """Cohort tables: the paper's Table 1 (+ checks) and the segmentation summary."""
+    rows, seg_rows = [], []
+    for i, level in enumerate(levels):
+        g = io.read_json(inputs.geometry[i])
+        s = io.read_json(inputs.segmentation[i])
+        mc = io.read_json(inputs.mc[i])
+        cd = io.read_json(inputs.cdt[i])
+        de = io.read_json(inputs.decimated[i])
+        cmp_ = io.read_json(inputs.comparison[i])
+        rows.append({
+            "level": level, "slices": g["slice_count"],
+            "mc_faces": mc["faces"], "mc_vertices": mc["vertices"], "mc_seconds": mc["seconds"],
+            "cdt_faces": cd["faces"], "cdt_vertices": cd["vertices"], "cdt_tetrahedra": cd["tetrahedra"],
+            "cdt_seconds": cd["seconds"],
+            "mc_volume_mm3": mc["volume_mm3"], "cdt_volume_mm3": cd["volume_mm3"],
+            "mask_volume_mm3": mc["mask_volume_mm3"],
+            "cdt_min_dihedral_deg": cd["min_dihedral_deg"], "cdt_inverted_tets": cd["inverted"],
+            "mc_vs_cdt_hausdorff_mm": cmp_["hausdorff_max_mm"],
+            "decimated_vertices": de["vertices"], "decimated_faces": de["faces"],
+            "decimated_hausdorff_max_mm": de["hausdorff_max_mm"],
+            "decimated_hausdorff_mean_mm": de["hausdorff_mean_mm"],
+        })
+        seg_rows.append({
+            "level": level,
+            "binary_threshold_hu": s["binary_threshold_hu"],
+            "multilevel_thresholds_hu": " ".join(f"{t:g}" for t in s["multilevel_thresholds_hu"]),
+            "dice_binary_vs_multilevel": s["dice_binary_vs_multilevel"],
+            "binary_area_px": s["binary_px_total"], "binary_area_mm2": s["binary_mm2_total"],
+            "multilevel_area_px": s["multilevel_px_total"], "multilevel_area_mm2": s["multilevel_mm2_total"],
+            "mask_area_px": s["mask_px_total"], "mask_area_mm2": s["mask_mm2_total"],
+            "mask_volume_mm3": s["mask_volume_mm3"],
+            "dice_vs_reference": s.get("dice_vs_reference", float("nan")),
+        })
+    io.write_tsv(pd.DataFrame(rows), mesh_comparison)
+    io.write_tsv(pd.DataFrame(seg_rows), segmentation)
+
+
+def _count(image):
+    import SimpleITK as sitk
+
+    return int(np.count_nonzero(sitk.GetArrayViewFromImage(image)))

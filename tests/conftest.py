@@ -1,0 +1,44 @@
+"""Shared fixtures: paths of the bundled real CT and a one-time full workflow run."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "data"
+LUMBAR_DICOM = DATA / "ct" / "lumbar_ct_dicom"
+THORACIC_DICOM = DATA / "ct" / "thoracic_ct_dicom"
+LUMBAR_LABELS = DATA / "ct" / "lumbar_ct_labels.nii.gz"
+LUMBAR_LABEL = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
+
+
+def snakemake(workdir, *args, check=True):
+    """Run this repo's workflow in ``workdir`` (which holds config/ and data/)."""
+    cmd = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / "Snakefile"),
+           "--directory", str(workdir), "--cores", "2", *args]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=workdir)
+    if check and res.returncode != 0:
+        raise AssertionError(f"snakemake {' '.join(args)} failed:\n{res.stdout[-4000:]}\n{res.stderr[-8000:]}")
+    return res
+
+
+def make_workdir(path):
+    """A fresh working directory with the bundled config and data (relative paths as in the repo)."""
+    path.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(REPO / "config", path / "config", dirs_exist_ok=True)
+    if not (path / "data").exists():
+        os.symlink(DATA, path / "data")
+    return path
+
+
+@pytest.fixture(scope="session")
+def workflow_run(tmp_path_factory):
+    """The whole workflow run once on the bundled example; tests read its results."""
+    wd = make_workdir(tmp_path_factory.mktemp("run"))
+    snakemake(wd)
+    return wd

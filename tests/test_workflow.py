@@ -1,0 +1,129 @@
+"""End to end: the whole workflow on the bundled real CT, checked against the images' geometry."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+import SimpleITK as sitk
+
+from vertebraflow import io, mesh
+
+from conftest import LUMBAR_DICOM, LUMBAR_LABEL, THORACIC_DICOM, snakemake
+
+LEVELS = ["L1", "L2", "L3", "L4", "L5", "T12"]
+pytestmark = pytest.mark.slow
+
+
+def std(wd, level, name):
+    return wd / "results" / "standard" / level / name
+
+
+def boundary_voxel_centres(mask_img):
+    """Physical centres of mask voxels with a 6-neighbour outside the mask (image's own transform)."""
+    a = sitk.GetArrayFromImage(mask_img).astype(bool)  # z, y, x
+    p = np.pad(a, 1)
+    inner = p[1:-1, 1:-1, 1:-1]
+    interior = inner.copy()
+    for ax in range(3):
+        for s in (1, -1):
+            interior &= np.roll(p, s, axis=ax)[1:-1, 1:-1, 1:-1]
+    zyx = np.argwhere(inner & ~interior)
+    return np.array([mask_img.TransformIndexToPhysicalPoint([int(i) for i in idx[::-1]]) for idx in zyx])
+
+
+def test_all_outputs_exist(workflow_run):
+    for level in LEVELS:
+        for name in ["volume.nii.gz", "geometry.json", "mask_binary.nii.gz", "mask_multilevel.nii.gz",
+                     "mask.nii.gz", "segmentation.tsv", "mc.ply", "cdt.vtu", "cdt_surface.ply", "decimated.ply"]:
+            assert std(workflow_run, level, name).stat().st_size > 0, (level, name)
+
+
+def test_tables_have_one_row_per_model(workflow_run):
+    t1 = pd.read_csv(workflow_run / "results/tables/mesh_comparison.tsv", sep="\t")
+    assert list(t1.columns[:9]) == ["level", "slices", "mc_faces", "mc_vertices", "mc_seconds",
+                                    "cdt_faces", "cdt_vertices", "cdt_tetrahedra", "cdt_seconds"]
+    assert sorted(t1["level"]) == sorted(LEVELS)
+    assert (t1["cdt_inverted_tets"] == 0).all()
+    assert (t1["mc_vs_cdt_hausdorff_mm"] <= 1.0).all(), t1[["level", "mc_vs_cdt_hausdorff_mm"]]
+    seg = pd.read_csv(workflow_run / "results/tables/segmentation.tsv", sep="\t")
+    assert sorted(seg["level"]) == sorted(LEVELS)
+
+
+@pytest.mark.parametrize("level,folder", [("L3", LUMBAR_DICOM), ("T12", THORACIC_DICOM)])
+def test_ingest_equals_simpleitk_series_read(workflow_run, level, folder):
+    reader = sitk.ImageSeriesReader()
+    reader.SetFileNames(reader.GetGDCMSeriesFileNames(str(folder)))
+    ref = reader.Execute()
+    ours = io.read_image(std(workflow_run, level, "volume.nii.gz"))
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(ours), sitk.GetArrayFromImage(ref).astype(np.float64))
+    np.testing.assert_allclose(ours.GetOrigin(), ref.GetOrigin(), atol=1e-4)
+    np.testing.assert_allclose(ours.GetSpacing(), ref.GetSpacing(), atol=1e-4)
+    np.testing.assert_allclose(ours.GetDirection(), ref.GetDirection(), atol=1e-6)
+
+
+def test_no_patient_identifiers_in_outputs(workflow_run):
+    for path in (workflow_run / "results").rglob("*"):
+        if path.is_file() and path.suffix in {".json", ".tsv", ".log"}:
+            text = path.read_text(errors="ignore")
+            assert "ANON^LUMBAR" not in text and "EX0001" not in text, path
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_mc_mesh_lies_on_mask_boundary_and_keeps_volume(workflow_run, level):
+    mask = io.read_image(std(workflow_run, level, "mask.nii.gz"))
+    v, f = io.read_ply(std(workflow_run, level, "mc.ply"))
+    centres = boundary_voxel_centres(mask)
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(centres).query(v)
+    diagonal = float(np.linalg.norm(mask.GetSpacing()))
+    assert d.max() <= diagonal, (d.max(), diagonal)
+    voxel_volume = np.prod(mask.GetSpacing()) * np.count_nonzero(sitk.GetArrayViewFromImage(mask))
+    assert abs(mesh.signed_volume(v, f) - voxel_volume) <= 0.05 * voxel_volume
+    assert mesh.is_closed_manifold(v, f)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_cdt_has_no_inverted_tets_and_matches_mc(workflow_run, level):
+    nodes, tets = io.read_vtu(std(workflow_run, level, "cdt.vtu"))
+    p = nodes[tets]
+    vol = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6
+    assert (vol > 0).all()
+    sv, sf = io.read_ply(std(workflow_run, level, "cdt_surface.ply"))
+    assert mesh.is_closed_manifold(sv, sf)
+    assert abs(vol.sum() - mesh.signed_volume(sv, sf)) < 1e-6 * vol.sum()
+    d = mesh.hausdorff(io.read_ply(std(workflow_run, level, "mc.ply")), (sv, sf))
+    assert d["max"] <= 1.0, d
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_decimated_is_a_few_hundred_vertices_and_closed(workflow_run, level):
+    v, f = io.read_ply(std(workflow_run, level, "decimated.ply"))
+    assert 200 <= len(v) <= 1000
+    assert mesh.is_closed_manifold(v, f)
+    full = io.read_ply(std(workflow_run, level, "mc.ply"))
+    assert mesh.topology(*full)["genus"] == mesh.topology(v, f)["genus"]
+
+
+@pytest.mark.parametrize("level", list(LUMBAR_LABEL))
+def test_lumbar_mask_agrees_with_reference_label(workflow_run, level):
+    s = io.read_json(std(workflow_run, level, "segmentation.json"))
+    assert s["dice_vs_reference"] >= 0.85, s["dice_vs_reference"]
+    assert len(s["multilevel_thresholds_hu"]) == 5
+
+
+def test_rerun_with_nothing_changed_does_nothing(workflow_run):
+    res = snakemake(workflow_run, "-n")
+    assert "Nothing to be done" in res.stdout + res.stderr
+
+
+def test_changing_levels_reruns_segmentation_and_downstream_only(workflow_run):
+    res = snakemake(workflow_run, "-n", "--config", "segmentation={levels: 4}")
+    out = res.stdout + res.stderr
+    stats = dict(re.findall(r"^(\w+)\s+(\d+)$", out, flags=re.M))
+    assert "ingest" not in stats and "roi" not in stats, stats
+    for rule in ("segment", "marching_cubes", "cdt", "decimate", "tables"):
+        assert rule in stats, (rule, stats)
+    assert int(stats["segment"]) == len(LEVELS)

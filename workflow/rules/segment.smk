@@ -1,0 +1,54 @@
+rule roi:
+    """Crop around one vertebra (label box + margin, or the sheet's crop box) and resample."""
+    input:
+        volume=f"{STD}/volume.nii.gz",
+        label_map=label_map,
+    output:
+        roi=f"{STD}/roi.nii.gz",
+    params:
+        label=lambda wc: vertebra(wc).get("label"),
+        crop_mm=lambda wc: vertebra(wc).get("crop_mm"),
+        margin_mm=config["roi"]["margin_mm"],
+        resample_mm=config["resample_mm"],
+    log:
+        "results/logs/roi/{level}.log",
+    benchmark:
+        "results/benchmarks/roi/{level}.tsv"
+    conda:
+        "../envs/vertebraflow.yaml"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    script:
+        "../scripts/roi.py"
+
+
+rule segment:
+    """Binary and multilevel Otsu masks, the isolated vertebra, Dice and areas."""
+    input:
+        roi=f"{STD}/roi.nii.gz",
+        label_map=label_map,
+    output:
+        binary=f"{STD}/mask_binary.nii.gz",
+        multilevel=f"{STD}/mask_multilevel.nii.gz",
+        mask=f"{STD}/mask.nii.gz",
+        table=f"{STD}/segmentation.tsv",
+        summary=f"{STD}/segmentation.json",
+    params:
+        label=lambda wc: vertebra(wc).get("label"),
+        levels=config["segmentation"]["levels"],
+        bone_classes=config["segmentation"]["bone_classes"],
+        label_dilation_mm=config["segmentation"]["label_dilation_mm"],
+    log:
+        "results/logs/segment/{level}.log",
+    benchmark:
+        "results/benchmarks/segment/{level}.tsv"
+    conda:
+        "../envs/vertebraflow.yaml"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=15,
+    script:
+        "../scripts/segment.py"

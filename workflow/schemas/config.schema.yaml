@@ -1,0 +1,93 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: >
+  vertebraflow configuration. Missing keys are filled with these defaults when the
+  workflow starts (snakemake.utils.validate with set_default).
+type: object
+additionalProperties: false
+properties:
+  vertebrae:
+    type: string
+    default: config/vertebrae.tsv
+    description: standard-model sheet (TSV); relative paths inside it are relative to the working directory
+  subjects:
+    type: string
+    default: config/subjects.tsv
+    description: subject sheet (TSV) with each subject's final control points
+  roi:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      margin_mm:
+        type: number
+        minimum: 0
+        default: 10
+        description: margin around the label's bounding box when a label map isolates the vertebra
+  resample_mm:
+    type: ["number", "null"]
+    exclusiveMinimum: 0
+    default: 0.5
+    description: isotropic voxel size (mm) the HU volume is resampled to before thresholding and meshing; null keeps the scan's grid
+  segmentation:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      levels:
+        type: integer
+        minimum: 1
+        maximum: 8
+        default: 5
+        description: number of multilevel Otsu thresholds (the paper uses 5)
+      bone_classes:
+        type: integer
+        minimum: 1
+        default: 2
+        description: how many of the top multilevel Otsu classes are bone
+      label_dilation_mm:
+        type: number
+        minimum: 0
+        default: 3
+        description: how far the thresholded bone may extend beyond the reference label's region
+  marching_cubes:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      smoothing_iterations:
+        type: integer
+        minimum: 0
+        default: 15
+      passband:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 2
+        default: 0.1
+  cdt:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      poisson_depth:
+        type: integer
+        minimum: 4
+        maximum: 12
+        default: 8
+      edge_length_mm:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+      quality:
+        type: number
+        minimum: 1.0
+        default: 1.2
+        description: TetGen radius-edge ratio bound (switch q)
+  decimate:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      target_vertices:
+        type: integer
+        minimum: 20
+        default: 500

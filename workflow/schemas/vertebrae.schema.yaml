@@ -1,0 +1,31 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: one row per standard vertebra model (config/vertebrae.tsv)
+type: object
+properties:
+  level:
+    type: string
+    pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+    description: vertebra id (e.g. L3); used in output paths, so no path separators or spaces
+  dicom:
+    type: string
+    minLength: 1
+    description: folder holding the CT DICOM series
+  series_uid:
+    type: string
+    pattern: "^([0-9]+\\.)*[0-9]+$"
+    description: SeriesInstanceUID to use when the folder holds several series
+  label_map:
+    type: string
+    description: optional label map on the CT's frame that isolates this vertebra
+  label:
+    type: integer
+    minimum: 1
+    description: the vertebra's value in label_map
+  crop_mm:
+    type: string
+    pattern: "^\\s*-?[0-9.]+(\\s*,\\s*-?[0-9.]+){5}\\s*$"
+    description: region xmin,xmax,ymin,ymax,zmin,zmax in patient mm (LPS), used without a label map
+required: [level, dicom]
+dependentRequired:
+  label_map: [label]
+  label: [label_map]

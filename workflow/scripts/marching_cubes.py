@@ -1,0 +1,12 @@
+from vertebraflow.logs import rule_logging
+from vertebraflow.stages import marching_cubes
+
+with rule_logging(snakemake.log[0]):
+    marching_cubes(
+        snakemake.input.mask,
+        snakemake.output.mesh,
+        snakemake.output.stats,
+        smoothing_iterations=snakemake.params.smoothing_iterations,
+        passband=snakemake.params.passband,
+        threads=snakemake.threads,
+    )

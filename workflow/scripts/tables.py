@@ -1,0 +1,10 @@
+from vertebraflow.logs import rule_logging
+from vertebraflow.stages import tables
+
+with rule_logging(snakemake.log[0]):
+    tables(
+        levels=snakemake.params.levels,
+        inputs=snakemake.input,
+        mesh_comparison=snakemake.output.mesh_comparison,
+        segmentation=snakemake.output.segmentation,
+    )
