@@ -14,8 +14,8 @@ segmentation:
   label_dilation_mm: 3
 
 marching_cubes:
-  smoothing_iterations: 15
-  passband: 0.1
+  smoothing_iterations: 20
+  passband: 0.02
 
 cdt:
   poisson_depth: 8

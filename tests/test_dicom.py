@@ -154,7 +154,8 @@ def _oblique_copy(dst, step, n=6, shuffle=True):
         random.Random(3).shuffle(order)  # InstanceNumber / file name no longer follow position
     for i, path in enumerate(sorted(dst.iterdir())):
         ipp = p0 + step(order[i], r)
-        edit(path, ImageOrientationPatient=iop, ImagePositionPatient=[round(float(v), 6) for v in ipp])
+        edit(path, ImageOrientationPatient=iop, ImagePositionPatient=[round(float(v), 6) for v in ipp],
+             PixelSpacing=[2.5, 3.0])  # [row spacing dy, column spacing dx]
     return dst, r, p0
 
 
@@ -167,6 +168,7 @@ def test_oblique_geometry_matches_simpleitk(tmp_path):
     np.testing.assert_allclose(geometry["origin"], p0, atol=1e-5)
     np.testing.assert_allclose(np.array(geometry["direction"]).reshape(3, 3), r, atol=1e-6)
     assert geometry["slice_gap"] == pytest.approx(3.0, abs=1e-5)
+    assert geometry["pixel_spacing"] == [3.0, 2.5] and image.GetSpacing() == pytest.approx((3.0, 2.5, 3.0))
 
 
 @pytest.mark.parametrize("which", ["lumbar", "thoracic", "oblique"])
@@ -262,8 +264,12 @@ def test_corrupt_and_empty_refused(tmp_path):
     folder = copy_slices(LUMBAR, tmp_path / "trunc", ["IM0001.dcm", "IM0002.dcm", "IM0003.dcm"])
     raw = (folder / "IM0002.dcm").read_bytes()
     (folder / "IM0002.dcm").write_bytes(raw[: len(raw) - 5000])  # cut into the pixel data
-    with pytest.raises(DicomError, match="IM0002.dcm"):
+    with pytest.raises(DicomError, match="IM0002.dcm.*cannot decode pixel data"):
         read_series(folder)
+    for cut in (300, 500):  # inside the file meta / the header: pydicom itself reads these silently
+        (folder / "IM0002.dcm").write_bytes(raw[:cut])
+        with pytest.raises(DicomError, match="IM0002.dcm.*truncated"):
+            read_series(folder)
     with pytest.raises(DicomError, match="does not exist"):
         read_series(tmp_path / "nope")
     (tmp_path / "empty").mkdir()
@@ -280,6 +286,7 @@ def test_object_without_pixels_skipped(tmp_path, caplog):
     ds = pydicom.dcmread(folder / "IM0001.dcm")
     for name in ("PixelData", "Rows", "Columns"):
         delattr(ds, name)
+    ds.SOPClassUID = ds.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.88.11"  # Basic Text SR
     ds.save_as(folder / "report")
     with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
         assert read_series(folder)[1]["slice_count"] == 3

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pydicom
 from pydicom.errors import InvalidDicomError
+from pydicom.uid import UID
 
 logger = logging.getLogger("vertebraflow.dicom")
 
@@ -139,7 +140,11 @@ def _scan(folder):
         if str(ds.file_meta.get("MediaStorageSOPClassUID", "")) == DICOMDIR_SOP_CLASS or "DirectoryRecordSequence" in ds:
             logger.warning("%s: skipped, DICOMDIR (index file, no image)", path)
         elif "Rows" not in ds or "Columns" not in ds:
-            logger.warning("%s: skipped, DICOM object without pixel data (SOP class %s)", path, ds.get("SOPClassUID", "?"))
+            sop = UID(str(ds.file_meta.get("MediaStorageSOPClassUID", "") or ds.get("SOPClassUID", "") or ""))
+            if not sop or "Image Storage" in sop.name:  # an image cut short before its pixel module
+                raise DicomError(f"{path}: corrupt or truncated DICOM ({sop.name or 'no SOP class'} without "
+                                 "Rows/Columns); expected a complete image or a non-image object")
+            logger.warning("%s: skipped, DICOM object without pixel data (%s)", path, sop.name)
         else:
             headers.append((path, ds))
     if not headers:

@@ -30,6 +30,9 @@ def atomic_output(path, suffix=None):
     os.close(fd)
     try:
         yield Path(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs should be readable like any file
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -88,7 +91,15 @@ def write_ply(path, vertices, faces, normals=None, point_data=None):
         normals = np.asarray(normals, dtype=np.float32)
         data.update(nx=normals[:, 0], ny=normals[:, 1], nz=normals[:, 2])
     for name, values in (point_data or {}).items():
-        data[name] = np.asarray(values)
+        values = np.asarray(values)
+        # PLY has no 64-bit integers; VTK's reader crashes on 'int64' properties.
+        if values.dtype.kind == "i":
+            values = values.astype(np.int32)
+        elif values.dtype.kind == "u":
+            values = values.astype(np.uint32)
+        elif values.dtype.kind == "f":
+            values = values.astype(np.float64)
+        data[name] = values
     mesh = meshio.Mesh(
         np.asarray(vertices, dtype=np.float64),
         [("triangle", np.asarray(faces, dtype=np.int32))],

@@ -79,13 +79,13 @@ def segment(roi_path, outputs, level, label_map=None, label=None, levels=5, bone
     log.info("segmentation %s", {k: v for k, v in summary.items() if not isinstance(v, list)})
 
 
-def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=15, passband=0.1, threads=1):
+def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=20, passband=0.02, threads=1):
     """Isolated mask -> ``mc.ply`` with outward normals + stats (faces, vertices, seconds, area, volume)."""
     from .surface import marching_cubes as mc
 
     m = io.read_image(mask_path)
     t0 = time.perf_counter()
-    v, f = mc(m, smoothing_iterations=smoothing_iterations, passband=passband)
+    v, f = mc(m, smoothing_iterations=smoothing_iterations, passband=passband, threads=threads)
     seconds = time.perf_counter() - t0
     stats = mesh.mesh_summary(v, f) | {"seconds": seconds}
     stats["mask_volume_mm3"] = float(np.prod(m.GetSpacing()) * _count(m))

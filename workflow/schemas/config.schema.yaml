@@ -57,12 +57,12 @@ properties:
       smoothing_iterations:
         type: integer
         minimum: 0
-        default: 15
+        default: 20
       passband:
         type: number
         exclusiveMinimum: 0
         maximum: 2
-        default: 0.1
+        default: 0.02
   cdt:
     type: object
     default: {}

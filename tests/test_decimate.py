@@ -1,0 +1,157 @@
+"""decimate.decimate on real vertebra surfaces and synthetic shapes of known genus."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from vertebraflow import decimate as dec
+from vertebraflow import mesh, surface
+
+LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
+L3 = 29
+
+
+def label_mask(label=L3):
+    mask = sitk.Cast(sitk.ReadImage(str(LABELS)) == label, sitk.sitkUInt8)
+    z, y, x = np.nonzero(sitk.GetArrayViewFromImage(mask))
+    lo = np.array([x.min(), y.min(), z.min()]) - 2
+    hi = np.array([x.max(), y.max(), z.max()]) + 3
+    return sitk.RegionOfInterest(mask, [int(s) for s in hi - lo], [int(i) for i in lo])
+
+
+def smooth_resample(mask, spacing=0.5, sigma_mm=1.5):
+    """Nearest-neighbour to ``spacing``, Gaussian-blurred and re-thresholded: a fine, smooth mask."""
+    old = np.array(mask.GetSpacing())
+    size = [int(round(n * s / spacing)) for n, s in zip(mask.GetSize(), old)]
+    d = np.array(mask.GetDirection()).reshape(3, 3)
+    origin = np.array(mask.GetOrigin()) + d @ ((spacing - old) / 2)
+    fine = sitk.Resample(mask, size, sitk.Transform(), sitk.sitkNearestNeighbor, tuple(origin),
+                         (spacing,) * 3, mask.GetDirection(), 0, sitk.sitkUInt8)
+    blurred = sitk.SmoothingRecursiveGaussian(sitk.Cast(fine, sitk.sitkFloat32), sigma_mm)
+    return sitk.Cast(blurred > 0.5, sitk.sitkUInt8)
+
+
+def check_decimated(full, out, target, genus, components=1, tol=0.10):
+    (vf, ff), (v, f) = full, out
+    assert abs(len(v) - target) <= tol * target, (len(v), target)
+    t = mesh.topology(v, f)
+    assert mesh.is_watertight(f) and mesh.is_consistently_oriented(f)
+    assert t["non_manifold_edges"] == 0 and t["non_manifold_vertices"] == 0 and t["boundary_edges"] == 0, t
+    assert t["genus"] == genus and t["components"] == components, t
+    assert mesh.signed_volume(v, f) > 0
+    assert dec.euler_characteristic(v, f) == dec.euler_characteristic(vf, ff)
+    # no vertex appears from nowhere: every decimated vertex is close to the full surface
+    assert mesh.point_to_surface_distance(v, vf, ff).max() < 4.0
+
+
+@pytest.fixture(scope="module")
+def l3_fine():
+    """~150k-face L3 surface (0.5 mm, smoothed mask)."""
+    v, f = surface.marching_cubes(smooth_resample(label_mask()))
+    assert 140_000 <= len(f) <= 170_000
+    return v, f
+
+
+@pytest.fixture(scope="module")
+def l3_coarse():
+    return surface.marching_cubes(label_mask())
+
+
+def torus(big=10.0, small=3.5, spacing=0.6):
+    n = int(np.ceil(2 * (big + small + 2) / spacing))
+    nz = int(np.ceil(2 * (small + 2) / spacing))
+    img = sitk.Image([n, n, nz], sitk.sitkUInt8)
+    img.SetSpacing((spacing,) * 3)
+    img.SetOrigin((-spacing * (n - 1) / 2, -spacing * (n - 1) / 2, -spacing * (nz - 1) / 2))
+    k, j, i = np.meshgrid(np.arange(nz), np.arange(n), np.arange(n), indexing="ij")
+    x, y, z = (np.array(img.GetOrigin())[:, None, None, None] + spacing * np.stack([i, j, k]))
+    arr = ((np.hypot(x, y) - big) ** 2 + z**2 <= small**2).astype(np.uint8)
+    out = sitk.GetImageFromArray(arr)
+    out.CopyInformation(img)
+    return surface.marching_cubes(out)
+
+
+def test_target_face_count_is_euler():
+    for genus in (0, 1, 3):
+        assert dec.target_face_count(500, 2 - 2 * genus) == 2 * 500 + 4 * (genus - 1)
+
+
+def test_l3_fine_to_500(l3_fine):
+    v, f = l3_fine
+    t0 = time.perf_counter()
+    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    seconds = time.perf_counter() - t0
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)
+    err = dec.decimation_error((v, f), (vd, fd))
+    assert err["max"] < 4.0 and err["mean"] < 0.5, err
+    assert mesh.signed_volume(vd, fd) == pytest.approx(mesh.signed_volume(v, f), rel=0.03)
+    assert info["attempt"] == "quadric" and info["target_faces"] == 1000
+    print(f"\nL3 0.5 mm {len(f)} faces -> {len(vd)} vertices / {len(fd)} faces in {seconds:.2f} s; "
+          f"Hausdorff max {err['max']:.2f} mm, mean {err['mean']:.3f} mm")
+
+
+def test_l3_coarse_to_500(l3_coarse):
+    v, f = l3_coarse
+    vd, fd = dec.decimate(v, f, 500)
+    check_decimated(l3_coarse, (vd, fd), 500, genus=1)
+    err = dec.decimation_error((v, f), (vd, fd))
+    assert err["max"] < 4.0, err
+
+
+@pytest.mark.parametrize("target", [150, 400])
+def test_torus_keeps_genus(target):
+    v, f = torus()
+    assert mesh.topology(v, f)["genus"] == 1
+    vd, fd = dec.decimate(v, f, target)
+    check_decimated((v, f), (vd, fd), target, genus=1)
+
+
+def test_unwelded_and_duplicated_input_is_cleaned(l3_coarse):
+    v, f = l3_coarse
+    soup_v = v[f].reshape(-1, 3)                      # every face has its own 3 vertices
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    soup_f = np.concatenate([soup_f, soup_f[:10]])    # and a few duplicated faces
+    vd, fd = dec.decimate(soup_v, soup_f, 300)
+    check_decimated(l3_coarse, (vd, fd), 300, genus=1)
+
+
+def test_already_small_is_returned(l3_coarse):
+    v, f = l3_coarse
+    vd, fd = dec.decimate(v, f, len(v) + 10)
+    assert len(vd) == len(v) and mesh.signed_volume(vd, fd) > 0
+
+
+def test_retry_and_failure(monkeypatch, l3_coarse):
+    v, f = l3_coarse
+    real = dec._problems
+    calls = []
+
+    def fail_first(*args):
+        calls.append(1)
+        return ["forced"] if len(calls) == 1 else real(*args)
+
+    monkeypatch.setattr(dec, "_problems", fail_first)
+    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    assert info["attempt"] == "two-stage quadric" and info["failed_attempts"][0]["problems"] == ["forced"]
+    check_decimated(l3_coarse, (vd, fd), 500, genus=1)
+
+    monkeypatch.setattr(dec, "_problems", lambda *a: ["forced"])
+    with pytest.raises(RuntimeError):
+        dec.decimate(v, f, 500)
+
+
+def test_open_input_rejected(l3_coarse):
+    v, f = l3_coarse
+    with pytest.raises(ValueError):
+        dec.decimate(v, f[1:], 500)
+
+
+def test_decimation_error_measures_distance(l3_coarse):
+    v, f = l3_coarse
+    assert dec.decimation_error((v, f), (v, f))["max"] < 1e-6
+    shifted = dec.decimation_error((v, f), (v + [0.0, 0.0, 1.0], f))
+    assert 0.3 < shifted["mean"] <= 1.0 + 1e-6 and shifted["max"] == pytest.approx(1.0, abs=1e-6)
