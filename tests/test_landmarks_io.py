@@ -1,0 +1,250 @@
+"""Control point files: CSV and 3D Slicer markups JSON, round trips, RAS->LPS, errors."""
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+
+from vertebraflow.landmarks_io import (
+    LANDMARKS, MARKUPS_SCHEMA, ControlPointError, LandmarkFileError, Landmarks, read_point_pairs,
+    read_points, write_csv, write_markups_json,
+)
+
+from conftest import DATA
+
+PAPER1 = DATA / "control_points" / "paper_subject1.csv"
+
+# The parts of Slicer's markups-schema-v1.0.3.json a point list uses (the published
+# schema allows additional properties everywhere; these are its types and enums).
+_POINT_LIST_SCHEMA = {
+    "type": "object",
+    "required": ["@schema", "markups"],
+    "properties": {
+        "@schema": {"type": "string"},
+        "markups": {"type": "array", "items": {
+            "type": "object",
+            "required": ["type"],
+            "properties": {
+                "type": {"enum": ["Fiducial", "Line", "Angle", "Curve", "ClosedCurve", "Plane", "ROI"]},
+                "coordinateSystem": {"enum": ["LPS", "RAS"]},
+                "coordinateUnits": {"enum": ["mm", "um"]},
+                "locked": {"type": "boolean"},
+                "fixedNumberOfControlPoints": {"type": "boolean"},
+                "labelFormat": {"type": "string"},
+                "controlPoints": {"type": "array", "items": {
+                    "type": "object",
+                    "properties": {
+                        "id": {"type": "string"},
+                        "label": {"type": "string"},
+                        "description": {"type": "string"},
+                        "associatedNodeID": {"type": "string"},
+                        "position": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                        "orientation": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
+                        "selected": {"type": "boolean"},
+                        "locked": {"type": "boolean"},
+                        "visibility": {"type": "boolean"},
+                        "positionStatus": {"enum": ["undefined", "preview", "defined"]},
+                    },
+                }},
+            },
+        }},
+    },
+}
+
+
+def _points(seed=0):
+    rng = np.random.default_rng(seed)
+    # awkward floats on purpose: the round trip must be exact, not to 6 digits
+    return {name: rng.normal(scale=80.0, size=3) for name in LANDMARKS}
+
+
+def _markups(points, system="LPS", **extra):
+    return {"@schema": MARKUPS_SCHEMA, "markups": [{
+        "type": "Fiducial", "coordinateSystem": system, "coordinateUnits": "mm", **extra,
+        "controlPoints": [{"id": str(i), "label": n, "position": list(map(float, p)), "positionStatus": "defined"}
+                          for i, (n, p) in enumerate(points.items(), start=1)]}]}
+
+
+def _assert_same(a, b, tol=0.0):
+    assert list(a) == list(b)
+    for name in a:
+        np.testing.assert_allclose(a[name], b[name], rtol=0, atol=tol)
+
+
+# ------------------------------------------------------------------ round trips
+def test_csv_round_trip_is_exact(tmp_path):
+    pts = _points()
+    write_csv(tmp_path / "p.csv", pts)
+    back = read_points(tmp_path / "p.csv")
+    _assert_same(pts, back)
+    assert isinstance(back, Landmarks) and back.path == str(tmp_path / "p.csv")
+    assert back.locations[LANDMARKS[0]] == "row 2"  # header is row 1
+    assert (tmp_path / "p.csv").read_text().splitlines()[0] == "landmark,x,y,z"
+    assert [p.name for p in tmp_path.iterdir()] == ["p.csv"]  # atomic: no temp file left
+
+
+def test_markups_round_trip_and_schema(tmp_path):
+    pts = _points(1)
+    out = tmp_path / "sub" / "L3.mrk.json"
+    write_markups_json(out, pts, description="subject 1, L3")
+    doc = json.loads(out.read_text())
+    jsonschema.validate(doc, _POINT_LIST_SCHEMA)
+    assert doc["@schema"] == MARKUPS_SCHEMA
+    m = doc["markups"][0]
+    assert (m["type"], m["coordinateSystem"], m["coordinateUnits"]) == ("Fiducial", "LPS", "mm")
+    cp = m["controlPoints"][0]
+    assert set(cp) >= {"id", "label", "position", "orientation", "selected", "locked", "visibility",
+                       "positionStatus"}
+    assert cp["positionStatus"] == "defined" and cp["description"] == "subject 1, L3"
+    assert [c["id"] for c in m["controlPoints"]] == ["1", "2", "3", "4", "5", "6"]
+    back = read_points(out)
+    _assert_same(pts, back)
+    assert back.locations[LANDMARKS[2]] == "markups[0].controlPoints[2]"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["L3.mrk.json"]
+
+
+def test_csv_to_markups_to_csv(tmp_path):
+    pts = read_points(PAPER1, prefix="final_")
+    write_markups_json(tmp_path / "a.mrk.json", pts)
+    write_csv(tmp_path / "b.csv", read_points(tmp_path / "a.mrk.json"))
+    _assert_same(pts, read_points(tmp_path / "b.csv"))
+
+
+def test_ras_file_is_converted_to_lps(tmp_path):
+    lps = _points(2)
+    ras = {n: p * [-1, -1, 1] for n, p in lps.items()}
+    path = tmp_path / "ras.mrk.json"
+    path.write_text(json.dumps(_markups(ras, system="RAS")))
+    got = read_points(path)
+    _assert_same(lps, got, tol=0)
+    assert not np.allclose(got[LANDMARKS[0]], ras[LANDMARKS[0]])  # really negated
+
+
+def test_micrometre_units_and_default_lps(tmp_path):
+    pts = _points(3)
+    doc = _markups({n: p * 1000 for n, p in pts.items()})
+    del doc["markups"][0]["coordinateSystem"]  # schema default: LPS
+    doc["markups"][0]["coordinateUnits"] = "um"
+    (tmp_path / "um.mrk.json").write_text(json.dumps(doc))
+    _assert_same(pts, read_points(tmp_path / "um.mrk.json"), tol=1e-9)
+
+
+def test_non_fiducial_markups_are_ignored(tmp_path):
+    doc = _markups(_points(4))
+    doc["markups"].insert(0, {"type": "Line", "controlPoints": [{"label": "L-1", "position": [0, 0, 0]}]})
+    got = read_points(_write(tmp_path / "m.mrk.json", json.dumps(doc)))
+    assert list(got) == list(LANDMARKS)
+    assert got.locations[LANDMARKS[0]] == "markups[1].controlPoints[0]"
+
+
+def test_paper_pairs():
+    initial, final = read_point_pairs(PAPER1)
+    assert list(initial) == list(LANDMARKS) == list(final)
+    np.testing.assert_array_equal(initial["endplate_center_front"], [61.5, 100.3, 9.773])
+    np.testing.assert_array_equal(final["right_pedicle_back"], [112.9, 76.933, 35.16])
+    assert initial.locations["left_pedicle_front"] == "row 4"
+
+
+def test_tsv_and_comments_and_case(tmp_path):
+    path = _write(tmp_path / "p.tsv", "# exported by hand\nLandmark\tX\tY\tZ\nA\t1\t2\t3\n\nB\t4\t5\t6\n")
+    got = read_points(path)
+    np.testing.assert_array_equal(got["B"], [4, 5, 6])
+    assert got.locations == {"A": "row 3", "B": "row 5"}
+
+
+# ------------------------------------------------------------------ errors name file, row, value
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+CSV_CASES = [
+    ("landmark,x,y,z\nA,1,2,3\nB,1,two,3\n", ["row 3", "'two'", "column 'y'", "'B'"]),
+    ("landmark,x,y,z\nA,1,2,3\nB,1,nan,3\n", ["row 3", "'nan'", "not finite"]),
+    ("landmark,x,y,z\nA,1,2,3\nB,inf,2,3\n", ["row 3", "'inf'", "not finite"]),
+    ("landmark,x,y,z\nA,1,2,3\nA,4,5,6\n", ["row 3", "repeated", "row 2"]),
+    ("landmark,x,y,z\nA,1,2\n", ["row 2", "3 field(s)", "header has 4"]),
+    ("landmark,x,y,z\n,1,2,3\n", ["row 2", "empty landmark name"]),
+    ("A,1,2,3\nB,4,5,6\n", ["row 1", "header", "required"]),
+    ("name,x,y,z\nA,1,2,3\n", ["row 1", "lacks column(s) ['landmark']"]),
+    ("landmark,x,y,z\n", ["no landmark rows"]),
+    ("", ["empty file"]),
+]
+
+
+@pytest.mark.parametrize("text,needles", CSV_CASES)
+def test_csv_errors_name_file_row_value(tmp_path, text, needles):
+    path = _write(tmp_path / "bad.csv", text)
+    with pytest.raises(LandmarkFileError) as err:
+        read_points(path)
+    msg = str(err.value)
+    assert str(path) in msg and err.value.path == str(path)
+    for needle in needles:
+        assert needle in msg, (needle, msg)
+
+
+def test_paired_file_needs_prefix():
+    with pytest.raises(LandmarkFileError, match="read_point_pairs"):
+        read_points(PAPER1)
+
+
+JSON_CASES = [
+    ('{"markups": [', ["invalid JSON", "line 1"]),
+    ('{"points": []}', ["no 'markups' list"]),
+    ('{"markups": [{"type": "Line", "controlPoints": []}]}', ["no 'Fiducial' markup"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": []}]}', ["no control points"]),
+    ('{"markups": [{"type": "Fiducial", "coordinateSystem": "IJK", "controlPoints": []}]}',
+     ["markups[0]", "'IJK'"]),
+    ('{"markups": [{"type": "Fiducial", "coordinateUnits": "cm", "controlPoints": []}]}', ["'cm'"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "A", "position": [1, 2]}]}]}',
+     ["markups[0].controlPoints[0]", "'A'", "[1, 2]"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "A", "position": [1, 2, 3]},'
+     ' {"label": "B", "position": [1, "x", 3]}]}]}', ["controlPoints[1].position[1]", "'x'"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "A", "position": [1, NaN, 3]}]}]}',
+     ["controlPoints[0].position[1]", "nan", "not finite"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "A", "position": [0, 0, 0],'
+     ' "positionStatus": "undefined"}]}]}', ["controlPoints[0]", "not placed", "'undefined'"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": [{"position": [0, 0, 0]}]}]}',
+     ["controlPoints[0]", "'label'"]),
+    ('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "A", "position": [0, 0, 0]},'
+     ' {"label": "A", "position": [1, 1, 1]}]}]}', ["controlPoints[1]", "repeated", "controlPoints[0]"]),
+]
+
+
+@pytest.mark.parametrize("text,needles", JSON_CASES)
+def test_markups_errors_name_file_point_value(tmp_path, text, needles):
+    path = _write(tmp_path / "bad.mrk.json", text)
+    with pytest.raises(LandmarkFileError) as err:
+        read_points(path)
+    msg = str(err.value)
+    assert str(path) in msg
+    for needle in needles:
+        assert needle in msg, (needle, msg)
+
+
+def test_missing_file_and_unknown_type(tmp_path):
+    with pytest.raises(LandmarkFileError, match="file not found"):
+        read_points(tmp_path / "nope.csv")
+    with pytest.raises(LandmarkFileError, match="unknown landmark file type"):
+        read_points(_write(tmp_path / "p.txt", "landmark,x,y,z\n"))
+
+
+def test_error_hierarchy():
+    assert issubclass(LandmarkFileError, ControlPointError) and issubclass(ControlPointError, ValueError)
+    from vertebraflow import kriging
+    assert kriging.ControlPointError is ControlPointError and kriging.LANDMARKS == LANDMARKS
+
+
+def test_writers_refuse_bad_points(tmp_path):
+    with pytest.raises(ControlPointError, match="not finite"):
+        write_csv(tmp_path / "p.csv", {"A": [1, np.nan, 3]})
+    with pytest.raises(ControlPointError, match="shape"):
+        write_markups_json(tmp_path / "p.mrk.json", {"A": [1, 2]})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_spreadsheet_padding_is_tolerated(tmp_path):
+    path = _write(tmp_path / "p.csv", "landmark,x,y,z,,\nA,1,2,3,,\nB,4,5,6\n")
+    assert list(read_points(path)) == ["A", "B"]
