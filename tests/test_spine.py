@@ -1,0 +1,308 @@
+"""Spine assembly: vertebra frames, spinal angles (signs, Cobb, lordosis), stacking, .vtm, PNG."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from vertebraflow.spine import (
+    LEVELS, level_angles, level_label_map, level_order, read_multiblock, render_spine_png,
+    spine_indices, stack, vertebra_frame, write_multiblock,
+)
+
+# ------------------------------------------------------------------ synthetic anatomical spine
+#: Six control points in a vertebra's own frame (mm; lateral=left, posterior, superior)
+#: about the body centre: superior end plate 30 mm deep, pedicles +-15 mm lateral,
+#: behind the body.
+LOCAL = {
+    "endplate_center_front": np.array([0.0, -15.0, 12.0]),
+    "endplate_center_back": np.array([0.0, 15.0, 12.0]),
+    "left_pedicle_front": np.array([15.0, 17.0, 4.0]),
+    "left_pedicle_back": np.array([15.0, 32.0, 2.0]),
+    "right_pedicle_front": np.array([-15.0, 17.0, 4.0]),
+    "right_pedicle_back": np.array([-15.0, 32.0, 2.0]),
+}
+LUMBAR = ("L1", "L2", "L3", "L4", "L5")
+SPACING_MM = 35.0
+
+
+def rot_x(deg):   # about +x (lateral): raises the back of the end plate (sagittal tilt +deg)
+    a = np.radians(deg)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def rot_frontal(deg):   # raises the patient's left side (frontal tilt +deg)
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+
+
+def rot_z(deg):   # about +z (superior): axial rotation +deg
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def pose(frontal=0.0, sagittal=0.0, axial=0.0):
+    return rot_z(axial) @ rot_frontal(frontal) @ rot_x(sagittal)
+
+
+def place(R, centre):
+    return {n: R @ p + centre for n, p in LOCAL.items()}
+
+
+def body_mesh(R, centre, res=20):
+    """Ellipsoidal vertebral body 40 x 30 x 24 mm in the level's pose."""
+    from vtkmodules.vtkFiltersSources import vtkSphereSource
+
+    from vertebraflow.mesh import from_polydata
+
+    src = vtkSphereSource()
+    src.SetRadius(1.0)
+    src.SetThetaResolution(res)
+    src.SetPhiResolution(res)
+    src.Update()
+    v, f = from_polydata(src.GetOutput())
+    return (v * [20.0, 15.0, 12.0]) @ R.T + centre, f
+
+
+def synthetic_spine(levels=LUMBAR, frontal=None, sagittal=None, axial=None, spacing=SPACING_MM,
+                    lordotic_offset_mm=8.0):
+    """``(landmarks_by_level, poses)``: levels 35 mm apart on a lordotic (anteriorly convex) curve.
+
+    Defaults give a realistic lumbar spine: natural frontal tilts of a few degrees,
+    axial rotations of a few degrees and end plates sloping from -8 (L1) to +25 deg (L5).
+    """
+    n = len(levels)
+    frontal = [3.0, -2.0, 1.5, -4.0, 2.5][:n] if frontal is None else frontal
+    sagittal = list(np.linspace(-8.0, 25.0, n)) if sagittal is None else sagittal
+    axial = [2.0, -3.0, 4.0, 1.0, -2.0][:n] if axial is None else axial
+    lms, poses = {}, {}
+    for i, lv in enumerate(levels):
+        R = pose(frontal[i], sagittal[i], axial[i])
+        c = np.array([1.0 * i, -lordotic_offset_mm * np.sin(np.pi * i / max(n - 1, 1)), -spacing * i])
+        lms[lv], poses[lv] = place(R, c), (R, c)
+    return lms, poses
+
+
+def mirror(landmarks_by_level):
+    """The patient's mirror image: x -> -x, and left/right landmark names swapped."""
+    out = {}
+    for lv, lm in landmarks_by_level.items():
+        m = {}
+        for n, p in lm.items():
+            swapped = n.replace("left", "@").replace("right", "left").replace("@", "right")
+            m[swapped] = np.asarray(p) * [-1.0, 1.0, 1.0]
+        out[lv] = m
+    return out
+
+
+# ------------------------------------------------------------------ levels
+def test_level_order_is_anatomical():
+    assert [level_order(n) for n in ("C1", "C7", "T1", "T12", "L1", "L5", "S1")] == [0, 6, 7, 18, 19, 23, 24]
+    assert level_order("vertebrae_L3") == level_order("l3") == 21
+    assert sorted(["S1", "L5", "T12", "L1", "C2", "T3"], key=level_order) == ["C2", "T3", "T12", "L1", "L5", "S1"]
+    assert len(LEVELS) == 25 and [level_order(n) for n in LEVELS] == list(range(25))
+    for bad in ("L6", "T13", "C0", "X1", "", "L"):
+        with pytest.raises(ValueError):
+            level_order(bad)
+
+
+# ------------------------------------------------------------------ frame
+def test_vertebra_frame_recovers_the_pose():
+    lms, poses = synthetic_spine()
+    for lv in LUMBAR:
+        origin, R = vertebra_frame(lms[lv])
+        R0, c0 = poses[lv]
+        np.testing.assert_allclose(R, R0, atol=1e-12)       # lateral, posterior, superior columns
+        np.testing.assert_allclose(origin, R0 @ np.mean(list(LOCAL.values()), axis=0) + c0, atol=1e-12)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+    # upright, unrotated: exactly the LPS axes
+    _, R = vertebra_frame(place(np.eye(3), np.zeros(3)))
+    np.testing.assert_allclose(R, np.eye(3), atol=1e-15)
+
+
+def test_vertebra_frame_rejects_degenerate_points():
+    lm = place(np.eye(3), np.zeros(3))
+    bad = dict(lm, left_pedicle_front=lm["right_pedicle_front"], left_pedicle_back=lm["right_pedicle_back"])
+    with pytest.raises(ValueError, match="coincide"):
+        vertebra_frame(bad)
+    bad = dict(lm, endplate_center_back=lm["endplate_center_front"] + [10.0, 0, 0])
+    with pytest.raises(ValueError, match="parallel"):
+        vertebra_frame(bad)
+    with pytest.raises(ValueError, match="missing"):
+        vertebra_frame({n: p for n, p in lm.items() if n != "left_pedicle_back"})
+
+
+@pytest.mark.parametrize("angle", [-20.0, -5.0, 7.0, 30.0])
+def test_angle_signs_single_rotations(angle):
+    a = level_angles(place(pose(frontal=angle), np.zeros(3)))
+    assert a["frontal_tilt_deg"] == pytest.approx(angle, abs=1e-9)
+    assert a["sagittal_tilt_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert a["axial_rotation_deg"] == pytest.approx(0.0, abs=1e-9)
+    lm = place(pose(frontal=angle), np.zeros(3))
+    # positive frontal tilt = patient's left side higher
+    left = lm["left_pedicle_front"] + lm["left_pedicle_back"]
+    right = lm["right_pedicle_front"] + lm["right_pedicle_back"]
+    assert np.sign(left[2] - right[2]) == np.sign(angle)
+
+    a = level_angles(place(pose(sagittal=angle), np.zeros(3)))
+    assert a["sagittal_tilt_deg"] == pytest.approx(angle, abs=1e-9)
+    assert a["frontal_tilt_deg"] == pytest.approx(0.0, abs=1e-9)
+
+    lm = place(pose(axial=angle), np.zeros(3))
+    a = level_angles(lm)
+    assert a["axial_rotation_deg"] == pytest.approx(angle, abs=1e-9)
+    # positive axial rotation = left pedicle posterior of the right one
+    assert np.sign(lm["left_pedicle_front"][1] - lm["right_pedicle_front"][1]) == np.sign(angle)
+
+
+# ------------------------------------------------------------------ spinal angles
+def test_straight_spine_has_no_cobb_angle():
+    lms, _ = synthetic_spine(frontal=[0.0] * 5, axial=[0.0] * 5)
+    ind = spine_indices(lms)
+    assert ind["cobb"]["angle_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert ind["cobb"]["convex_side"] is None
+    assert all(abs(v) < 1e-9 for v in ind["axial_rotation_deg"].values())
+    json.dumps(ind)
+
+
+def test_cobb_lordosis_and_order_on_a_known_spine():
+    tilts = [6.0, 2.0, -1.0, -9.0, -3.0]
+    lms, _ = synthetic_spine(frontal=tilts, axial=[0.0] * 5, sagittal=[-8.0, 0.0, 5.0, 12.0, 25.0])
+    shuffled = {lv: lms[lv] for lv in ("L4", "L1", "L5", "L3", "L2")}   # order of the dict is irrelevant
+    ind = spine_indices(shuffled)
+    assert ind["levels"] == list(LUMBAR)
+    for lv, t in zip(LUMBAR, tilts):
+        assert ind["per_level"][lv]["frontal_tilt_deg"] == pytest.approx(t, abs=1e-9)
+    assert ind["cobb"]["angle_deg"] == pytest.approx(15.0, abs=1e-9)     # L1 (+6) .. L4 (-9)
+    assert (ind["cobb"]["upper_level"], ind["cobb"]["lower_level"]) == ("L1", "L4")
+    assert ind["cobb"]["convex_side"] == "left"
+    # the frontal tilt (applied after the sagittal one) shortens the end plate's sagittal
+    # projection: tan(measured) = cos(frontal) tan(sagittal)
+    sag = {lv: np.degrees(np.arctan(np.cos(np.radians(f)) * np.tan(np.radians(s))))
+           for lv, f, s in zip(LUMBAR, tilts, [-8.0, 0.0, 5.0, 12.0, 25.0])}
+    for lv in LUMBAR:
+        assert ind["per_level"][lv]["sagittal_tilt_deg"] == pytest.approx(sag[lv], abs=1e-9)
+    assert ind["lordosis"]["angle_deg"] == pytest.approx(sag["L5"] - sag["L1"], abs=1e-9)
+    assert ind["lordosis"]["angle_deg"] == pytest.approx(33.0, abs=0.1)   # 25 - (-8)
+    assert (ind["lordosis"]["upper_level"], ind["lordosis"]["lower_level"]) == ("L1", "L5")
+    assert ind["kyphosis"]["angle_deg"] is None and "thoracic" in ind["kyphosis"]["reason"]
+    json.loads(json.dumps(ind))
+
+
+def test_kyphosis_with_thoracic_levels_and_single_level():
+    levels = ("T10", "T11", "T12", "L1", "L2")
+    lms, _ = synthetic_spine(levels=levels, frontal=[0.0] * 5, axial=[0.0] * 5,
+                             sagittal=[12.0, 6.0, 0.0, -4.0, 3.0])
+    ind = spine_indices(lms)
+    assert ind["kyphosis"]["angle_deg"] == pytest.approx(12.0, abs=1e-9)   # T10 - T12
+    assert (ind["kyphosis"]["upper_level"], ind["kyphosis"]["lower_level"]) == ("T10", "T12")
+    assert ind["lordosis"]["angle_deg"] == pytest.approx(7.0, abs=1e-9)    # L2 - L1
+    one = spine_indices({"L3": lms["L1"]})
+    assert one["cobb"]["angle_deg"] is None and "reason" in one["cobb"]
+    assert one["lordosis"]["angle_deg"] is None
+
+
+def test_mirrored_spine_gives_opposite_tilts():
+    lms, _ = synthetic_spine(frontal=[8.0, 3.0, 1.5, -4.0, -7.0])
+    a, b = spine_indices(lms), spine_indices(mirror(lms))
+    for lv in LUMBAR:
+        pa, pb = a["per_level"][lv], b["per_level"][lv]
+        assert pb["frontal_tilt_deg"] == pytest.approx(-pa["frontal_tilt_deg"], abs=1e-9)
+        assert pb["axial_rotation_deg"] == pytest.approx(-pa["axial_rotation_deg"], abs=1e-9)
+        assert pb["sagittal_tilt_deg"] == pytest.approx(pa["sagittal_tilt_deg"], abs=1e-9)
+        assert abs(pa["frontal_tilt_deg"]) > 1.0
+    assert b["cobb"]["angle_deg"] == pytest.approx(a["cobb"]["angle_deg"], abs=1e-9)
+    assert a["cobb"]["angle_deg"] == pytest.approx(15.0, abs=0.5)
+    assert {a["cobb"]["convex_side"], b["cobb"]["convex_side"]} == {"left", "right"}
+    assert b["lordosis"]["angle_deg"] == pytest.approx(a["lordosis"]["angle_deg"], abs=1e-9)
+
+
+# ------------------------------------------------------------------ stacking and files
+@pytest.fixture(scope="module")
+def meshes():
+    _, poses = synthetic_spine()
+    res = {"L1": 14, "L2": 16, "L3": 18, "L4": 20, "L5": 22}      # different sizes per level
+    return {lv: body_mesh(*poses[lv], res=res[lv]) for lv in ("L3", "L1", "L5", "L2", "L4")}
+
+
+def test_stack_labels_count_each_level(meshes):
+    v, f, label = stack(meshes)
+    assert len(v) == len(label) == sum(len(m[0]) for m in meshes.values())
+    assert len(f) == sum(len(m[1]) for m in meshes.values())
+    mapping = level_label_map(meshes)
+    assert list(mapping) == list(LUMBAR) and mapping["L1"] == 19 and mapping["L5"] == 23
+    json.dumps(mapping)
+    for lv, (mv, mf) in meshes.items():
+        sel = label == mapping[lv]
+        assert sel.sum() == len(mv)
+        np.testing.assert_array_equal(v[sel], mv)
+        # the level's faces use that level's vertices only, same triangles
+        lf = f[np.all(sel[f], axis=1)]
+        assert len(lf) == len(mf)
+        np.testing.assert_array_equal(v[lf], mv[mf])
+    assert np.all(np.diff(label) >= 0)            # anatomical order
+
+
+def test_write_multiblock_reads_back(tmp_path, meshes):
+    from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet
+    from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataReader
+
+    out = write_multiblock(tmp_path / "spine.vtm", meshes)
+    assert out.is_file() and (tmp_path / "spine").is_dir()
+    assert sorted(os.listdir(tmp_path)) == ["spine", "spine.vtm"]     # no temporary left
+    reader = vtkXMLMultiBlockDataReader()
+    reader.SetFileName(str(out))
+    reader.Update()
+    mb = reader.GetOutput()
+    assert mb.GetNumberOfBlocks() == 5
+    names = [mb.GetMetaData(i).Get(vtkCompositeDataSet.NAME()) for i in range(5)]
+    assert names == list(LUMBAR)
+    for i, lv in enumerate(LUMBAR):
+        block = mb.GetBlock(i)
+        assert block.GetNumberOfPoints() == len(meshes[lv][0])
+        assert block.GetNumberOfCells() == len(meshes[lv][1])
+        assert block.GetPointData().GetArray("level").GetValue(0) == level_order(lv)
+    back = read_multiblock(out)
+    for lv in LUMBAR:
+        np.testing.assert_allclose(back[lv][0], meshes[lv][0], atol=1e-5)
+        np.testing.assert_array_equal(back[lv][1], meshes[lv][1])
+    # rewriting with fewer levels replaces the pieces (no stale blocks)
+    write_multiblock(out, {lv: meshes[lv] for lv in ("L2", "L3")})
+    assert list(read_multiblock(out)) == ["L2", "L3"]
+    assert len(os.listdir(tmp_path / "spine")) == 2
+    assert sorted(os.listdir(tmp_path)) == ["spine", "spine.vtm"]
+
+
+def test_write_multiblock_failure_leaves_nothing(tmp_path, meshes, monkeypatch):
+    import vertebraflow.spine as spine
+
+    def broken(path):
+        raise OSError("simulated read-back failure")
+
+    monkeypatch.setattr(spine, "read_multiblock", broken)
+    with pytest.raises(OSError, match="simulated"):
+        write_multiblock(tmp_path / "spine.vtm", meshes)
+    assert os.listdir(tmp_path) == []
+    with pytest.raises(ValueError):
+        write_multiblock(tmp_path / "spine.vtp", meshes)
+
+
+def test_render_png_is_written_and_not_blank(tmp_path, meshes):
+    import matplotlib.image as mpimg
+
+    lms, _ = synthetic_spine()
+    out = render_spine_png(meshes, tmp_path / "spine.png", landmarks_by_level=lms)
+    assert out.is_file() and sorted(os.listdir(tmp_path)) == ["spine.png"]
+    img = mpimg.imread(out)[..., :3]
+    assert img.shape[0] > 300 and img.shape[1] > 600
+    ink = np.any(img < 0.9, axis=2)
+    h, w = ink.shape
+    body = ink[int(0.1 * h):int(0.85 * h)]          # between title and legend
+    for half in (body[:, : w // 2], body[:, w // 2:]):   # front and side views both drawn
+        assert half.mean() > 0.02
+    # coloured (per level), not just black axes and text
+    sat = img.max(axis=2) - img.min(axis=2)
+    assert (sat > 0.2).mean() > 0.01
