@@ -26,12 +26,15 @@ import numpy as np
 
 from .mesh import is_closed_manifold, orient_outward, signed_volume
 
-# TetGen was chosen over fTetWild/pytetwild: on a remeshed (~30k face) vertebra
-# surface ``pq1.2`` takes ~2-3 s with a 1st-percentile dihedral of ~14 deg and keeps
-# the boundary exactly (so volumes and surface distances can be checked to round-off),
-# whereas pytetwild took 37-52 s, moves the boundary within its envelope and is not in
-# the pinned environment. TetGen's weakness (fails on raw, sliver-prone marching-cubes
-# input) does not apply because its input here is the isotropically remeshed surface.
+# Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
+# ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the
+# per-tet-minimum dihedral's 1st percentile at ~16 deg, and it keeps the surface as a
+# PLC, so tet volume equals the surface's enclosed volume to round-off (checked in
+# the tests). pytetwild took 37-52 s, moves the boundary within its envelope and is
+# not in the pinned environment. TetGen's known weakness -- ``pq1.2`` on a raw
+# marching-cubes surface failed after ~3 min ("Internal TetGen error within
+# split_subface"), ``pQ`` alone leaves ~0 deg slivers -- does not arise because its
+# input here is the isotropically remeshed Poisson surface.
 
 
 # --------------------------------------------------------------------------- geometry
@@ -54,16 +57,28 @@ def index_to_physical(index, image):
 
 
 # ------------------------------------------------------------------ 1. point cloud
-def contour_point_cloud(mask_image, normal_sigma=1.0):
+def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5):
     """Contour points of every axial slice plus end-cap points, with outward normals.
 
     Parameters
     ----------
     mask_image : SimpleITK.Image
         Binary mask (non-zero = inside), any origin/spacing/direction.
-    normal_sigma : float
-        Gaussian sigma in voxels of the smoothed mask whose gradient gives the
-        normals; one voxel removes the staircase without merging nearby walls.
+    normal_sigma_mm : float or None
+        Gaussian sigma (mm, same on every axis) of the smoothed mask whose gradient
+        gives the normals; None = the largest voxel spacing. One voxel removes the
+        staircase without merging nearby walls; a physical rather than per-voxel
+        sigma keeps normals unbiased on anisotropic grids (on a 1.0 x 0.5 mm
+        cylinder: 95th-percentile normal error 7 deg vs 18 deg with 1 voxel per axis).
+    subdivide : int or None
+        Samples per voxel edge: 1 keeps the traced contour vertices and one cap
+        point per exposed pixel face; n > 1 adds n-1 points on every contour
+        segment and an n x n grid on every cap face. None: the smallest n giving
+        in-plane samples no further apart than ``point_spacing_mm``.
+    point_spacing_mm : float
+        Target sample spacing for ``subdivide=None``. 0.5 mm: on L3 a 1 mm mask's
+        raw cloud (one point per pixel edge) was too sparse for Poisson to keep a
+        one-voxel process tip (3.1 mm Hausdorff); doubling the samples gave 0.34 mm.
 
     Returns
     -------
@@ -87,56 +102,71 @@ def contour_point_cloud(mask_image, normal_sigma=1.0):
     arr = sitk.GetArrayFromImage(mask_image) != 0  # (slices, rows, cols)
     if not arr.any():
         raise ValueError("empty mask: no contour points")
-    nz = arr.shape[0]
+    _, spacing, direction = _image_geometry(mask_image)
+    if subdivide is None:
+        subdivide = int(np.ceil(spacing[:2].max() / float(point_spacing_mm) - 1e-9))
+    sub = max(1, int(subdivide))
+    t = np.arange(sub) / sub  # positions along each contour segment
     idx = []
     for k in np.flatnonzero(arr.any(axis=(1, 2))):
         padded = np.pad(arr[k], 1).astype(np.float32)
         for c in measure.find_contours(padded, 0.5):
             rc = c - 1.0  # undo the padding
-            idx.append(np.column_stack([rc[:, 1], rc[:, 0], np.full(len(rc), float(k))]))
-    contour_idx = np.concatenate(idx)
-    # find_contours repeats the first point to close a contour; keep each point once.
-    contour_idx = np.unique(contour_idx, axis=0)
+            # Closed contours repeat their first point last; the segments
+            # rc[i] -> rc[i+1] (start included, end excluded) cover each point once.
+            seg = (rc[:-1, None, :] + t[None, :, None] * (rc[1:] - rc[:-1])[:, None, :]).reshape(-1, 2)
+            if not np.array_equal(rc[0], rc[-1]):  # open contour: cannot happen when padded
+                seg = np.concatenate([seg, rc[-1:]])
+            idx.append(np.column_stack([seg[:, 1], seg[:, 0], np.full(len(seg), float(k))]))
+    contour_idx = np.unique(np.concatenate(idx), axis=0)
 
     # End caps: faces between a slice's region and the next/previous slice's absence.
     above = np.zeros_like(arr)
     above[:-1] = arr[1:]
     below = np.zeros_like(arr)
     below[1:] = arr[:-1]
-    caps = []
+    off = (np.arange(sub) + 0.5) / sub - 0.5
+    oc, orow = (g.ravel() for g in np.meshgrid(off, off))
+    caps, cap_sign = [], []
     for exposed, dz in ((arr & ~above, 0.5), (arr & ~below, -0.5)):
         k, r, c = np.nonzero(exposed)
-        caps.append(np.column_stack([c, r, k + dz]).astype(np.float64))
+        pts = np.column_stack([(c[:, None] + oc).ravel(), (r[:, None] + orow).ravel(),
+                               np.repeat(k + dz, len(oc))])
+        caps.append(pts)
+        cap_sign.append(np.full(len(pts), np.sign(dz)))
     index = np.concatenate([contour_idx, *caps])
+    sign = np.concatenate([np.zeros(len(contour_idx)), *cap_sign])
 
     # Normals: gradient of the lightly smoothed mask, sampled trilinearly at the points.
-    pad = int(np.ceil(4 * normal_sigma)) + 1
-    smooth = ndimage.gaussian_filter(np.pad(arr, pad).astype(np.float32), normal_sigma)
+    sigma_mm = spacing.max() if normal_sigma_mm is None else float(normal_sigma_mm)
+    sigma = sigma_mm / spacing[::-1]  # per array axis (slice, row, col), in voxels
+    pad = int(np.ceil(4 * sigma.max())) + 1
+    smooth = ndimage.gaussian_filter(np.pad(arr, pad).astype(np.float32), sigma)
     coords = index[:, ::-1].T + pad  # (slice, row, col) order for the array
     grad_idx = np.column_stack([
         ndimage.map_coordinates(np.gradient(smooth, axis=ax), coords, order=1)
         for ax in (2, 1, 0)  # d/dcol, d/drow, d/dslice
     ])
-    _, spacing, direction = _image_geometry(mask_image)
+    # Where walls cancel (saddles) a cap still knows its normal: along the slice axis.
+    weak = np.linalg.norm(grad_idx, axis=1) < 1e-4
+    grad_idx[weak & (sign != 0), 2] = -sign[weak & (sign != 0)]
     # f(x) = g(S^-1 D^T (x - o))  =>  grad_x f = D S^-1 grad_idx g; inside is 1, so negate.
     n = -(grad_idx / spacing) @ direction.T
     norm = np.linalg.norm(n, axis=1, keepdims=True)
-    bad = norm[:, 0] < 1e-6
-    if bad.any():  # cancelling walls: fall back to the slice axis for caps
-        cap_dir = np.sign(index[bad, 2] - np.round(index[bad, 2]))[:, None] * direction[:, 2]
-        n[bad] = cap_dir
-        norm[bad] = np.linalg.norm(cap_dir, axis=1, keepdims=True)
-    keep = norm[:, 0] > 0
+    keep = norm[:, 0] > 1e-4 / spacing.max()  # drop the rare contour point with no direction
     points = index_to_physical(index[keep], mask_image)
     return points, n[keep] / norm[keep]
 
 
 # ------------------------------------------------------------------ 2. surface
 def _largest_component(faces):
+    """Faces of the largest vertex-connected component (Poisson can add small blobs)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        raise RuntimeError("surface reconstruction produced no faces")
     nv = int(f.max()) + 1
     rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
     cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
@@ -153,25 +183,47 @@ def _compact(vertices, faces):
     return np.asarray(vertices)[used], inv.reshape(-1, 3).astype(np.int64)
 
 
-def surface_from_point_cloud(points, normals, depth=9, target_edge_mm=1.0,
-                             remesh_iterations=10, point_weight=4.0):
+def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.0, max_surface_dist_mm=0.25,
+                             remesh_iterations=10, feature_deg=60.0, point_weight=10.0,
+                             samples_per_node=1.0, threads=1, timings=None):
     """Closed, manifold, outward triangle surface on an oriented point cloud.
 
     Parameters
     ----------
     points, normals : (N, 3)
         Oriented cloud from :func:`contour_point_cloud` (mm, unit outward normals).
-    depth : int
-        Screened-Poisson octree depth. The finest cell is ~1.1 * bbox / 2**depth.
-    target_edge_mm : float
-        Edge length of the isotropic remesh. The remesh turns the Poisson output's
+    poisson_depth : int
+        Screened-Poisson octree depth; the finest cell is ~1.1 * bbox / 2**depth, i.e.
+        ~0.45 mm for a 100 mm lumbar vertebra at 8. Measured on L3 (0.5 mm mask):
+        depth 7 misses process tips by 2.4 mm, 8 and 9 agree to 0.35 mm with the
+        cloud, and 9 only costs time.
+    edge_length_mm : float
+        Target edge length of the isotropic remesh. The remesh turns the Poisson output's
         irregular triangles into near-equilateral ones (a Delaunay-like surface),
-        which is what lets TetGen's quality refinement succeed quickly.
+        which is what lets TetGen's quality refinement succeed quickly. 1 mm gives
+        ~30k faces on a lumbar vertebra; 0.75 mm doubles the faces and tets for
+        0.05 mm less surface error.
+    max_surface_dist_mm : float
+        The remesh may not move the surface further than this from the Poisson
+        surface (MeshLab's check; without it thin processes shrink by ~1 mm).
     remesh_iterations : int
         Isotropic remeshing iterations.
+    feature_deg : float
+        Crease angle the remesh preserves. The Poisson surface has no true creases;
+        MeshLab's default 30 deg froze a few slivers (min angle 0.5 deg), 60 deg
+        gives a minimum triangle angle of ~26 deg.
     point_weight : float
         Screened-Poisson interpolation weight (higher pulls the surface onto the
-        points; MeshLab's default 4).
+        points). MeshLab's default 4 and ``samples_per_node`` 1.5 round off thin
+        process tips; 10 and 1.0 halved the worst cloud-to-surface distance on L3.
+    samples_per_node : float
+        Minimum samples per octree node (lower lets the octree refine on sparse
+        thin features).
+    threads : int
+        OpenMP threads for Poisson. One is the default because two threads on a
+        shared 2-core machine spun for 4-40 s instead of a steady ~6 s.
+    timings : dict or None
+        If given, filled with ``seconds_poisson`` and ``seconds_remesh``.
 
     Returns
     -------
@@ -180,13 +232,16 @@ def surface_from_point_cloud(points, normals, depth=9, target_edge_mm=1.0,
     """
     import pymeshlab
 
+    t0 = time.perf_counter()
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, dtype=np.float64),
                                v_normals_matrix=np.asarray(normals, dtype=np.float64)))
-    ms.generate_surface_reconstruction_screened_poisson(depth=int(depth), pointweight=float(point_weight),
-                                                         preclean=True)
+    ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), pointweight=float(point_weight),
+                                                         samplespernode=float(samples_per_node),
+                                                         preclean=True, threads=int(threads))
     m = ms.current_mesh()
     v, f = _compact(m.vertex_matrix(), _largest_component(m.face_matrix()))
+    t1 = time.perf_counter()
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(v, f.astype(np.int32)))
     ms.meshing_remove_duplicate_vertices()
@@ -194,8 +249,9 @@ def surface_from_point_cloud(points, normals, depth=9, target_edge_mm=1.0,
     ms.meshing_repair_non_manifold_edges()
     ms.meshing_repair_non_manifold_vertices()
     ms.meshing_isotropic_explicit_remeshing(iterations=int(remesh_iterations),
-                                             targetlen=pymeshlab.PureValue(float(target_edge_mm)),
-                                             maxsurfdist=pymeshlab.PureValue(0.5 * float(target_edge_mm)))
+                                             targetlen=pymeshlab.PureValue(float(edge_length_mm)),
+                                             featuredeg=float(feature_deg), checksurfdist=True,
+                                             maxsurfdist=pymeshlab.PureValue(float(max_surface_dist_mm)))
     ms.meshing_repair_non_manifold_edges()
     ms.meshing_repair_non_manifold_vertices()
     ms.meshing_remove_unreferenced_vertices()
@@ -204,7 +260,9 @@ def surface_from_point_cloud(points, normals, depth=9, target_edge_mm=1.0,
     f = orient_outward(v, f)
     if not is_closed_manifold(v, f):
         raise RuntimeError("surface reconstruction did not give a closed manifold; "
-                           "try a different depth or target_edge_mm")
+                           "try another poisson_depth or edge_length_mm")
+    if timings is not None:
+        timings.update(seconds_poisson=t1 - t0, seconds_remesh=time.perf_counter() - t1)
     return v, f
 
 
@@ -223,38 +281,44 @@ def orient_tets(nodes, tets):
     return tets, int(neg.sum()), int((det == 0).sum())
 
 
-def tetrahedralize(vertices, faces, quality=1.2, min_dihedral=0.0, max_volume=None,
-                   preserve_boundary=False):
+def tetrahedralize(vertices, faces, quality=1.2, min_dihedral=15.0, opt_max_dihedral=150.0,
+                   max_volume=None, preserve_boundary=False):
     """TetGen constrained quality Delaunay tetrahedralization of a closed surface.
 
     Parameters
     ----------
     vertices, faces
-        Closed manifold surface (the PLC); preferably well-shaped (remeshed), since
-        TetGen's quality refinement can fail on raw marching-cubes slivers.
+        Closed manifold surface (the PLC, kept by ``p``); preferably well shaped
+        (remeshed): TetGen's refinement fails on raw marching-cubes slivers.
     quality : float or None
-        Radius-edge ratio bound (``q``); None disables quality refinement (``p`` only,
-        fast but with slivers).
+        Radius-edge ratio bound (``q``). None disables refinement (``p`` only: fast,
+        but slivers with ~0 deg dihedral angles).
     min_dihedral : float
-        Optional minimum-dihedral target in degrees for ``q`` (0 = TetGen default).
+        Minimum dihedral target (degrees, the second value of ``q``).
+    opt_max_dihedral : float or None
+        Largest dihedral angle TetGen's optimiser accepts (``o/``). Slivers have a
+        near-180 deg angle too; on L3 the default 177 left 82 tets under 5 deg
+        (min 1.7), 150 leaves ~9 (min ~4 deg) at no extra cost.
     max_volume : float or None
         Optional maximum tet volume in mm^3 (``a``).
     preserve_boundary : bool
-        TetGen ``Y``: forbid Steiner points on the surface so the boundary is exactly
-        the input triangles. Off by default because refining boundary faces gives
-        better tets near the surface; the boundary stays geometrically the same
-        either way (split faces are coplanar with the originals).
+        TetGen ``Y``: no Steiner points on the surface, so the boundary is exactly
+        the input triangles. Off by default: splitting a few boundary faces gives
+        slightly better tets and the boundary stays the same surface either way
+        (split faces are coplanar with their originals).
 
     Returns
     -------
     nodes : (N, 3) float64
-    tets : (K, 4) int64, positively oriented.
+    tets : (K, 4) int64, positively oriented (``det[v1-v0, v2-v0, v3-v0] > 0``).
     """
     import tetgen
 
     sw = "p"
     if quality is not None:
         sw += f"q{float(quality):g}" + (f"/{float(min_dihedral):g}" if min_dihedral else "")
+        if opt_max_dihedral is not None:
+            sw += f"o/{float(opt_max_dihedral):g}"
     if max_volume is not None:
         sw += f"a{float(max_volume):g}"
     if preserve_boundary:
@@ -264,7 +328,9 @@ def tetrahedralize(vertices, faces, quality=1.2, min_dihedral=0.0, max_volume=No
     out = tg.tetrahedralize(switches=sw)
     nodes = np.asarray(out[0], dtype=np.float64)
     tets = np.asarray(out[1], dtype=np.int64)[:, :4]
-    tets, _, _ = orient_tets(nodes, tets)
+    tets, _, n_degenerate = orient_tets(nodes, tets)
+    if n_degenerate:
+        raise RuntimeError(f"TetGen returned {n_degenerate} zero-volume tetrahedra")
     return nodes, tets
 
 
@@ -302,22 +368,24 @@ def tet_quality(nodes, tets) -> dict:
     """Tet count, volumes and dihedral-angle statistics (degrees).
 
     ``inverted`` counts tets with signed volume <= 0 (inverted or degenerate);
-    after :func:`tetrahedralize` it must be zero.
+    after :func:`tetrahedralize` it must be zero. ``min``/``p1``/``median``/``max``
+    dihedral are over all 6 angles of all tets; ``p1_tet_min_dihedral_deg`` is the
+    stricter 1st percentile of each tet's worst angle (1% of tets are worse).
     """
     vol = tet_volumes(nodes, tets)
+    out = {"tetrahedra": int(len(tets)), "inverted": int((vol <= 0).sum()),
+           "volume_mm3": float(vol.sum())}
     if len(tets) == 0:
-        return {"tetrahedra": 0, "inverted": 0, "volume_mm3": 0.0, "min_volume_mm3": 0.0,
-                "min_dihedral_deg": float("nan"), "p1_dihedral_deg": float("nan"),
-                "median_dihedral_deg": float("nan"), "max_dihedral_deg": float("nan")}
+        nan = float("nan")
+        return {**out, "min_volume_mm3": nan, "min_dihedral_deg": nan, "p1_dihedral_deg": nan,
+                "p1_tet_min_dihedral_deg": nan, "median_dihedral_deg": nan, "max_dihedral_deg": nan}
     dih = dihedral_angles(nodes, tets)
     return {
-        "tetrahedra": int(len(tets)),
-        "inverted": int((vol <= 0).sum()),
-        "volume_mm3": float(vol.sum()),
+        **out,
         "min_volume_mm3": float(vol.min()),
         "min_dihedral_deg": float(dih.min()),
-        # per-tet worst angle: "1% of tets have a dihedral below this"
-        "p1_dihedral_deg": float(np.percentile(dih.min(axis=1), 1)),
+        "p1_dihedral_deg": float(np.percentile(dih, 1)),
+        "p1_tet_min_dihedral_deg": float(np.percentile(dih.min(axis=1), 1)),
         "median_dihedral_deg": float(np.median(dih)),
         "max_dihedral_deg": float(dih.max()),
     }
@@ -342,23 +410,37 @@ def boundary_surface(nodes, tets):
 
 
 # ------------------------------------------------------------------ 6. pipeline
-def build_cdt(mask_image, normal_sigma=1.0, depth=9, target_edge_mm=1.0, remesh_iterations=10,
-              quality=1.2, min_dihedral=0.0, max_volume=None, preserve_boundary=False) -> dict:
+def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5, poisson_depth=8,
+              point_weight=10.0, samples_per_node=1.0, edge_length_mm=1.0, max_surface_dist_mm=0.25,
+              remesh_iterations=10, feature_deg=60.0, threads=1, quality=1.2, min_dihedral=15.0,
+              opt_max_dihedral=150.0, max_volume=None, preserve_boundary=False) -> dict:
     """Mask -> contour cloud -> surface -> constrained Delaunay tets, with timings.
 
-    Returns a dict with ``points``/``normals`` (cloud), ``nodes``/``tets``,
+    Parameters are those of :func:`contour_point_cloud`,
+    :func:`surface_from_point_cloud` and :func:`tetrahedralize`; the defaults are
+    the ones measured on L3 (0.5-1 mm masks) to give < 0.5 mm Hausdorff to the
+    voxel surface, ~30k boundary faces and no tet below ~4 deg dihedral.
+
+    Returns a dict with ``points``/``normals`` (cloud), ``plc_vertices``/``plc_faces``
+    (the remeshed surface given to TetGen), ``nodes``/``tets``,
     ``surface_vertices``/``surface_faces`` (the tet mesh's boundary, written as
     ``cdt_surface.ply``) and ``stats`` (counts, seconds per step, dihedral angles,
     inverted count, volumes).
     """
     t0 = time.perf_counter()
-    points, normals = contour_point_cloud(mask_image, normal_sigma=normal_sigma)
+    points, normals = contour_point_cloud(mask_image, normal_sigma_mm=normal_sigma_mm, subdivide=subdivide,
+                                          point_spacing_mm=point_spacing_mm)
     t1 = time.perf_counter()
-    sv, sf = surface_from_point_cloud(points, normals, depth=depth, target_edge_mm=target_edge_mm,
-                                      remesh_iterations=remesh_iterations)
+    sub_t = {}
+    sv, sf = surface_from_point_cloud(points, normals, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm,
+                                      max_surface_dist_mm=max_surface_dist_mm, point_weight=point_weight,
+                                      samples_per_node=samples_per_node,
+                                      remesh_iterations=remesh_iterations, feature_deg=feature_deg,
+                                      threads=threads, timings=sub_t)
     t2 = time.perf_counter()
     nodes, tets = tetrahedralize(sv, sf, quality=quality, min_dihedral=min_dihedral,
-                                 max_volume=max_volume, preserve_boundary=preserve_boundary)
+                                 opt_max_dihedral=opt_max_dihedral, max_volume=max_volume,
+                                 preserve_boundary=preserve_boundary)
     t3 = time.perf_counter()
     q = tet_quality(nodes, tets)
     bv, bf = boundary_surface(nodes, tets)
@@ -374,14 +456,34 @@ def build_cdt(mask_image, normal_sigma=1.0, depth=9, target_edge_mm=1.0, remesh_
         "inverted": q["inverted"],
         "min_dihedral_deg": q["min_dihedral_deg"],
         "p1_dihedral_deg": q["p1_dihedral_deg"],
+        "p1_tet_min_dihedral_deg": q["p1_tet_min_dihedral_deg"],
+        "max_dihedral_deg": q["max_dihedral_deg"],
         "median_dihedral_deg": q["median_dihedral_deg"],
         "volume_mm3": q["volume_mm3"],
         "surface_volume_mm3": signed_volume(bv, bf),
         "seconds_point_cloud": t1 - t0,
         "seconds_surface": t2 - t1,
+        **sub_t,
         "seconds_tetrahedralize": t3 - t2,
         "seconds_quality": t4 - t3,
         "seconds_total": t4 - t0,
     }
-    return {"points": points, "normals": normals, "nodes": nodes, "tets": tets,
-            "surface_vertices": bv, "surface_faces": bf, "stats": stats}
+    return {"points": points, "normals": normals, "plc_vertices": sv, "plc_faces": sf,
+            "nodes": nodes, "tets": tets, "surface_vertices": bv, "surface_faces": bf, "stats": stats}
+
+
+def write_cdt(result, surface_path=None, volume_path=None):
+    """Write :func:`build_cdt` output: boundary as PLY (with normals), tets as VTU.
+
+    The VTU carries each tet's signed volume (``volume_mm3``) so quality can be
+    inspected in ParaView without recomputation.
+    """
+    from .io import write_ply, write_vtu
+    from .mesh import vertex_normals
+
+    if surface_path is not None:
+        v, f = result["surface_vertices"], result["surface_faces"]
+        write_ply(surface_path, v, f, normals=vertex_normals(v, f))
+    if volume_path is not None:
+        nodes, tets = result["nodes"], result["tets"]
+        write_vtu(volume_path, nodes, tets, cell_data={"volume_mm3": tet_volumes(nodes, tets)})
