@@ -6,11 +6,11 @@ subjects: config/subjects.tsv     # subject sheet (personalisation)
 roi:
   margin_mm: 10          # around the label's bounding box
 
-resample_mm: 0.5         # isotropic grid (mm) for thresholding and meshing; null = scan grid
+resample_mm: 1.0         # isotropic grid (mm) for thresholding and meshing; null = scan grid
 
 segmentation:
   levels: 5              # multilevel Otsu thresholds, as in the paper
-  bone_classes: 2        # top classes of the multilevel Otsu that are bone
+  bone_classes: 3        # top classes of the multilevel Otsu that are bone
   label_dilation_mm: 3
 
 marching_cubes:
@@ -18,7 +18,7 @@ marching_cubes:
   passband: 0.02
 
 cdt:
-  poisson_depth: 8
+  poisson_depth: 9
   edge_length_mm: 1.0
   quality: 1.2           # TetGen radius-edge bound
 

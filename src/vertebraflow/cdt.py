@@ -255,6 +255,7 @@ def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.
     ms.meshing_repair_non_manifold_edges()
     ms.meshing_repair_non_manifold_vertices()
     ms.meshing_remove_unreferenced_vertices()
+    _repair_self_intersections(ms)
     m = ms.current_mesh()
     v, f = _compact(m.vertex_matrix().astype(np.float64), _largest_component(m.face_matrix()))
     f = orient_outward(v, f)
@@ -264,6 +265,33 @@ def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.
     if timings is not None:
         timings.update(seconds_poisson=t1 - t0, seconds_remesh=time.perf_counter() - t1)
     return v, f
+
+
+def _repair_self_intersections(ms, max_rounds=5):
+    """Cut out self-intersecting faces (plus a ring around them) and close the holes.
+
+    The remesher can fold a few triangles through each other where two bone surfaces
+    nearly touch (e.g. an articular process next to its neighbour); TetGen refuses
+    such a PLC, so the folds are removed and the small holes re-triangulated.
+    """
+    import pymeshlab
+
+    for _ in range(max_rounds):
+        ms.compute_selection_by_self_intersections_per_face()
+        if ms.current_mesh().face_selection_array().sum() == 0:
+            return
+        ms.apply_selection_dilatation()
+        ms.apply_selection_dilatation()
+        ms.meshing_remove_selected_faces()
+        ms.meshing_remove_unreferenced_vertices()
+        ms.meshing_repair_non_manifold_edges()
+        ms.meshing_repair_non_manifold_vertices()
+        ms.meshing_close_holes(maxholesize=1000, newfaceselected=False, selfintersection=False)
+    ms.compute_selection_by_self_intersections_per_face()
+    n = int(ms.current_mesh().face_selection_array().sum())
+    if n:
+        raise RuntimeError(f"surface still has {n} self-intersecting faces after {max_rounds} repair rounds; "
+                           "try another edge_length_mm or poisson_depth")
 
 
 # ------------------------------------------------------------------ 3. tetrahedra

@@ -27,8 +27,8 @@ def ingest(folder, volume_path, geometry_path, series_uid=None):
     log.info("ingested %d slices %s from %s", geometry["slice_count"], geometry["size"], folder)
 
 
-def make_roi(volume_path, roi_path, label_map=None, label=None, crop_mm=None, margin_mm=10.0, resample_mm=None):
-    """Crop the HU volume to one vertebra's region and resample it to the meshing grid."""
+def make_roi(volume_path, roi_path, label_map=None, label=None, crop_mm=None, margin_mm=10.0):
+    """Crop the HU volume to one vertebra's region (label box + margin, or the sheet's box)."""
     from . import segment as seg
 
     image = io.read_image(volume_path)
@@ -38,34 +38,42 @@ def make_roi(volume_path, roi_path, label_map=None, label=None, crop_mm=None, ma
         roi = seg.crop_to_box(image, crop_mm)
     else:
         roi = image
-    roi = seg.resample(roi, resample_mm)
     io.write_image(roi, roi_path)
     log.info("roi %s voxels at %s mm", roi.GetSize(), roi.GetSpacing())
 
 
-def segment(roi_path, outputs, level, label_map=None, label=None, levels=5, bone_classes=2, label_dilation_mm=3.0):
-    """Thresholds, masks, isolated vertebra and the per-slice area / Dice table."""
+def segment(roi_path, outputs, level, label_map=None, label=None, resample_mm=1.0, levels=5, bone_classes=3,
+            label_dilation_mm=3.0):
+    """Resample the ROI, threshold it (binary + multilevel Otsu), isolate the vertebra, tabulate areas."""
     from . import segment as seg
 
-    roi = io.read_image(roi_path)
+    native = io.read_image(roi_path)
     t0 = time.perf_counter()
-    th = seg.threshold_masks(roi, n_levels=levels, bone_classes=bone_classes)
+    roi = seg.resample(native, resample_mm)
+    # thresholds from the native voxels: interpolation invents in-between HU values
+    th = seg.threshold_masks(roi, n_levels=levels, bone_classes=bone_classes, threshold_image=native)
     label_img = io.read_image(label_map) if label_map is not None else None
-    mask = seg.isolate_vertebra(th["multilevel_mask"], label_map=label_img, label=label,
-                                label_dilation_mm=label_dilation_mm)
+    mask = seg.isolate_vertebra(
+        th["multilevel_mask"],
+        label_region=(label_img, int(label)) if label_img is not None else None,
+        image=roi, fill_min_hu=float(th["multilevel_thresholds"][1]) if levels >= 2 else None,
+        label_dilation_mm=label_dilation_mm,
+    )
     seconds = time.perf_counter() - t0
 
-    table = seg.segmentation_table(th["binary_mask"], th["multilevel_mask"], mask)
+    table = segmentation_table(th["binary_mask"], th["multilevel_mask"], mask)
+    totals = table.iloc[-1]
     summary = {
         "level": level,
+        "grid_spacing_mm": list(roi.GetSpacing()),
         "binary_threshold_hu": float(th["binary_threshold"]),
         "multilevel_thresholds_hu": [float(t) for t in th["multilevel_thresholds"]],
+        "bone_cut_hu": float(th["multilevel_threshold"]),
         "levels": levels,
         "bone_classes": bone_classes,
         "dice_binary_vs_multilevel": seg.dice(th["binary_mask"], th["multilevel_mask"]),
         "seconds": seconds,
     }
-    totals = table[table["slice"] == "total"].iloc[0]
     for col in ("binary_px", "binary_mm2", "multilevel_px", "multilevel_mm2", "mask_px", "mask_mm2"):
         summary[f"{col}_total"] = float(totals[col])
     summary["mask_volume_mm3"] = float(np.prod(mask.GetSpacing()) * summary["mask_px_total"])
@@ -77,6 +85,27 @@ def segment(roi_path, outputs, level, label_map=None, label=None, levels=5, bone
     io.write_tsv(table, outputs.table)
     io.write_json(summary, outputs.summary)
     log.info("segmentation %s", {k: v for k, v in summary.items() if not isinstance(v, list)})
+
+
+def segmentation_table(binary, multilevel, mask):
+    """Per axial slice: areas (px, mm^2) of the three masks and binary-vs-multilevel Dice; last row 'total'."""
+    from . import segment as seg
+
+    cmp_ = seg.compare_masks(binary, multilevel)["areas"]
+    iso = seg.area_per_slice(mask)
+    b, m = (np.asarray(_array(x), dtype=bool) for x in (binary, multilevel))
+    inter = (b & m).reshape(b.shape[0], -1).sum(axis=1)
+    denom = (b.reshape(b.shape[0], -1).sum(axis=1) + m.reshape(m.shape[0], -1).sum(axis=1))
+    table = pd.DataFrame({
+        "slice": cmp_["slice_index"].astype(str), "z_mm": cmp_["z_mm"],
+        "binary_px": cmp_["area_px_binary"], "binary_mm2": cmp_["area_mm2_binary"],
+        "multilevel_px": cmp_["area_px_multilevel"], "multilevel_mm2": cmp_["area_mm2_multilevel"],
+        "mask_px": iso["area_px"], "mask_mm2": iso["area_mm2"],
+        "dice_binary_vs_multilevel": np.where(denom > 0, 2 * inter / np.maximum(denom, 1), np.nan),
+    })
+    total = {c: table[c].sum() for c in table.columns if c.endswith(("_px", "_mm2"))}
+    total |= {"slice": "total", "z_mm": np.nan, "dice_binary_vs_multilevel": seg.dice(binary, multilevel)}
+    return pd.concat([table, pd.DataFrame([total])], ignore_index=True)
 
 
 def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=20, passband=0.02, threads=1):
@@ -94,7 +123,7 @@ def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=20, pa
     log.info("marching cubes %s", stats)
 
 
-def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=8, edge_length_mm=1.0, quality=1.2):
+def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=9, edge_length_mm=1.0, quality=1.2):
     """Isolated mask -> contour point cloud -> surface -> TetGen CDT (``cdt.vtu``, ``cdt_surface.ply``)."""
     from .cdt import build_cdt
 
@@ -151,10 +180,11 @@ def tables(levels, inputs, mesh_comparison, segmentation):
             "level": level, "slices": g["slice_count"],
             "mc_faces": mc["faces"], "mc_vertices": mc["vertices"], "mc_seconds": mc["seconds"],
             "cdt_faces": cd["faces"], "cdt_vertices": cd["vertices"], "cdt_tetrahedra": cd["tetrahedra"],
-            "cdt_seconds": cd["seconds"],
+            "cdt_seconds": cd["seconds_total"],
             "mc_volume_mm3": mc["volume_mm3"], "cdt_volume_mm3": cd["volume_mm3"],
             "mask_volume_mm3": mc["mask_volume_mm3"],
-            "cdt_min_dihedral_deg": cd["min_dihedral_deg"], "cdt_inverted_tets": cd["inverted"],
+            "cdt_min_dihedral_deg": cd["min_dihedral_deg"], "cdt_p1_dihedral_deg": cd["p1_dihedral_deg"],
+            "cdt_inverted_tets": cd["inverted"],
             "mc_vs_cdt_hausdorff_mm": cmp_["hausdorff_max_mm"],
             "decimated_vertices": de["vertices"], "decimated_faces": de["faces"],
             "decimated_hausdorff_max_mm": de["hausdorff_max_mm"],
@@ -173,6 +203,12 @@ def tables(levels, inputs, mesh_comparison, segmentation):
         })
     io.write_tsv(pd.DataFrame(rows), mesh_comparison)
     io.write_tsv(pd.DataFrame(seg_rows), segmentation)
+
+
+def _array(image):
+    import SimpleITK as sitk
+
+    return sitk.GetArrayViewFromImage(image)
 
 
 def _count(image):

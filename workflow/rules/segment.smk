@@ -1,5 +1,5 @@
 rule roi:
-    """Crop around one vertebra (label box + margin, or the sheet's crop box) and resample."""
+    """Crop around one vertebra (label box + margin, or the sheet's crop box), native grid."""
     input:
         volume=f"{STD}/volume.nii.gz",
         label_map=label_map,
@@ -9,7 +9,6 @@ rule roi:
         label=lambda wc: vertebra(wc).get("label"),
         crop_mm=lambda wc: vertebra(wc).get("crop_mm"),
         margin_mm=config["roi"]["margin_mm"],
-        resample_mm=config["resample_mm"],
     log:
         "results/logs/roi/{level}.log",
     benchmark:
@@ -37,6 +36,7 @@ rule segment:
         summary=f"{STD}/segmentation.json",
     params:
         label=lambda wc: vertebra(wc).get("label"),
+        resample_mm=config["resample_mm"],
         levels=config["segmentation"]["levels"],
         bone_classes=config["segmentation"]["bone_classes"],
         label_dilation_mm=config["segmentation"]["label_dilation_mm"],

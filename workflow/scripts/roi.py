@@ -9,5 +9,4 @@ with rule_logging(snakemake.log[0]):
         label=snakemake.params.label,
         crop_mm=snakemake.params.crop_mm,
         margin_mm=snakemake.params.margin_mm,
-        resample_mm=snakemake.params.resample_mm,
     )
