@@ -784,6 +784,7 @@ def isolate_vertebra(mask, label_region=None, *, image=None, fill_min_hu=None, m
     if not m.any():
         raise SegmentationError(f"threshold found no bone in region {where}: the mask is empty")
 
+    allowed = None
     if label_region is not None:
         label_map, label = label_region
         lab = label_on_grid(label_map, mask)
@@ -816,10 +817,14 @@ def isolate_vertebra(mask, label_region=None, *, image=None, fill_min_hu=None, m
     cross = ndi.generate_binary_structure(3, 1)
     m = ndi.binary_opening(m, structure=cross)
     m = ndi.binary_closing(np.pad(m, 1), structure=cross)[1:-1, 1:-1, 1:-1]
+    if allowed is not None:
+        m &= allowed  # never into a neighbour vertebra's label
     labels, n = ndi.label(m)
     if n > 1:
         m = labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
     m = ndi.binary_fill_holes(m)
+    if allowed is not None:
+        m &= allowed
     if not m.any():
         raise SegmentationError(f"threshold found no bone in region {where}: nothing thicker than one voxel")
     return _mask_image(m, mask)
