@@ -10,11 +10,15 @@ min_version("9.0")
 configfile: "config/config.yaml"
 
 
+report: "workflow/report/workflow.rst"
+
+
 include: "workflow/rules/common.smk"
 include: "workflow/rules/ingest.smk"
 include: "workflow/rules/segment.smk"
 include: "workflow/rules/mesh.smk"
 include: "workflow/rules/tables.smk"
+include: "workflow/rules/personalise.smk"
 
 
 rule all:

@@ -24,3 +24,8 @@ cdt:
 
 decimate:
   target_vertices: 500
+
+kriging:
+  drift: linear          # constant | linear | quadratic
+  kernel: linear         # K(h) = h as in the paper; cubic; thin_plate_spline
+  nugget: 0.0            # 0 = exact interpolation of the control points

@@ -118,7 +118,7 @@ def load_vertebrae(path, schema_path):
     its DICOM folder and label map must exist, and the label must be in the map.
     """
     rows, problems = read_rows(path, schema_path, "level")
-    problems += check_files(rows, path, {"dicom": True, "label_map": False})
+    problems += check_files(rows, path, {"dicom": True, "label_map": False, "landmarks": False})
     for row in rows:
         if "label_map" not in row and "crop_mm" not in row:
             problems.append(f"row {row['_row']} ({row['level']}): give either label_map+label or crop_mm "
@@ -158,3 +158,30 @@ def _check_labels_present(rows):
             problems.append(f"row {row['_row']} ({row['level']}), column 'label': label {row['label']} is not in "
                             f"{lm!r} (it holds {labels})")
     return problems
+
+
+def load_subjects(path, schema_path, levels):
+    """The subject sheet, validated; returns {subject: {level: control_points path}}.
+
+    Each (subject, level) pair appears once, its level has a standard model in the
+    vertebrae sheet and its control-point file exists.
+    """
+    rows, problems = read_rows(path, schema_path, id_column=None)
+    problems = [p for p in problems if p != "the sheet has no rows"]  # standard models only
+    problems += check_files(rows, path, {"control_points": False})
+    subjects, seen = {}, {}
+    for row in rows:
+        subject, level = row.get("subject"), row.get("level")
+        if subject is None or level is None:
+            continue
+        if level not in levels:
+            problems.append(f"row {row['_row']} ({subject}), column 'level': unknown level {level!r}; "
+                            f"the vertebrae sheet has {sorted(levels)}")
+        key = (subject, level)
+        if key in seen:
+            problems.append(f"row {row['_row']}: duplicate subject {subject!r} level {level!r} "
+                            f"(first at row {seen[key]})")
+        seen.setdefault(key, row["_row"])
+        subjects.setdefault(subject, {})[level] = row["control_points"]
+    raise_problems(path, problems)
+    return subjects

@@ -234,8 +234,12 @@ def spine_indices(landmarks_by_level) -> dict:
 def _meshes(meshes_by_level):
     if not meshes_by_level:
         raise ValueError("no level meshes given")
+    try:
+        order = sorted_levels(meshes_by_level)
+    except ValueError:  # not anatomical level names (e.g. "marching cubes"): keep the given order
+        order = list(meshes_by_level)
     out = []
-    for lv in sorted_levels(meshes_by_level):
+    for lv in order:
         v, f = meshes_by_level[lv]
         v = np.asarray(v, dtype=np.float64)
         f = np.asarray(f, dtype=np.int64)

@@ -215,3 +215,102 @@ def _count(image):
     import SimpleITK as sitk
 
     return int(np.count_nonzero(sitk.GetArrayViewFromImage(image)))
+
+
+# ------------------------------------------------------------------ personalisation
+def landmarks(mask_path, mesh_path, csv_path, mrk_path, override=None, level=None):
+    """The six initial control points on the standard model: detected, or the user's file."""
+    from .landmarks import detect_landmarks
+    from .landmarks_io import read_points, write_csv, write_markups_json
+
+    if override is not None:
+        points = read_points(override)
+        source = f"user file {override}"
+    else:
+        points = detect_landmarks(io.read_image(mask_path), surface=io.read_ply(mesh_path))
+        source = "detected automatically (vertebraflow.landmarks)"
+    write_csv(csv_path, points)
+    write_markups_json(mrk_path, points, description=f"vertebraflow {level} initial control points, {source}")
+    log.info("landmarks of %s %s", level, source)
+
+
+def personalise(initial_path, final_path, meshes, outputs, subject, level, drift="linear", kernel="linear",
+                nugget=0.0):
+    """Dual kriging of one standard vertebra onto one subject's control points.
+
+    ``meshes`` holds the standard model's ``surface`` (mc.ply), ``decimated`` and ``tets``
+    (cdt.vtu); the same field moves all three and the deformation stats are written.
+    """
+    from .kriging import KrigingDeformation, self_intersections, tet_inversions
+    from .landmarks_io import read_points
+
+    initial, final = read_points(initial_path), read_points(final_path)
+    field = KrigingDeformation(initial, final, drift=drift, kernel=kernel, nugget=nugget)
+    t0 = time.perf_counter()
+    v, f = io.read_ply(meshes.surface)
+    moved = field.apply(v)
+    dv, df = io.read_ply(meshes.decimated)
+    dmoved = field.apply(dv)
+    nodes, tets = io.read_vtu(meshes.tets)
+    nmoved = field.apply(nodes)
+    seconds = time.perf_counter() - t0
+    disp = np.linalg.norm(moved - v, axis=1)
+    stats = {
+        "subject": subject, "level": level, "drift": drift, "kernel": kernel, "nugget": nugget,
+        "max_control_point_residual_mm": float(np.linalg.norm(field.residuals(), axis=1).max()),
+        "mean_vertex_displacement_mm": float(disp.mean()),
+        "max_vertex_displacement_mm": float(disp.max()),
+        "inverted_tets": tet_inversions(nmoved, tets),
+        "self_intersecting_faces": self_intersections(moved, f),
+        "self_intersecting_faces_decimated": self_intersections(dmoved, df),
+        "volume_ratio": mesh.signed_volume(moved, f) / mesh.signed_volume(v, f),
+        "seconds": seconds,
+    }
+    io.write_ply(outputs.surface, moved, f, normals=mesh.vertex_normals(moved, f))
+    io.write_ply(outputs.decimated, dmoved, df, normals=mesh.vertex_normals(dmoved, df))
+    io.write_vtu(outputs.tets, nmoved, tets)
+    io.write_json(stats, outputs.stats)
+    log.info("personalised %s %s: %s", subject, level, stats)
+
+
+def stack_spine(subject, levels, decimated, surfaces, control_points, outputs):
+    """A subject's personalised vertebrae as one spine: .vtm, labelled .ply, picture, indices."""
+    from . import spine
+    from .landmarks_io import read_points
+
+    surf = {lv: io.read_ply(p) for lv, p in zip(levels, surfaces)}
+    small = {lv: io.read_ply(p) for lv, p in zip(levels, decimated)}
+    points = {lv: read_points(p) for lv, p in zip(levels, control_points)}
+    spine.write_multiblock(outputs.vtm, surf)
+    v, f, label = spine.stack(surf)
+    io.write_ply(outputs.ply, v, f, normals=mesh.vertex_normals(v, f), point_data={"level": label})
+    spine.render_spine_png(small, outputs.png, landmarks_by_level=points,
+                           title=f"{subject}: personalised vertebrae {', '.join(spine.sorted_levels(levels))}")
+    indices = spine.spine_indices(points)
+    indices["subject"] = subject
+    indices["level_labels"] = spine.level_label_map(levels)
+    io.write_json(indices, outputs.indices)
+    log.info("spine %s: Cobb %s", subject, indices["cobb"])
+
+
+def deformation_table(stats_paths, out_path):
+    """One row per personalised vertebra (the issue's deformation.tsv)."""
+    cols = ["subject", "level", "max_control_point_residual_mm", "mean_vertex_displacement_mm",
+            "max_vertex_displacement_mm", "inverted_tets", "self_intersecting_faces", "volume_ratio",
+            "drift", "kernel", "nugget"]
+    rows = [io.read_json(p) for p in stats_paths]
+    io.write_tsv(pd.DataFrame(rows)[cols] if rows else pd.DataFrame(columns=cols), out_path)
+
+
+def render_standard(level, mc_path, cdt_path, decimated_path, png_path):
+    """Picture of one standard model three ways (MC, CDT boundary, decimated), side by side."""
+    from .spine import render_spine_png
+
+    models = {"marching cubes": io.read_ply(mc_path), "CDT boundary": io.read_ply(cdt_path),
+              "decimated": io.read_ply(decimated_path)}
+    # shifted along x and y so that both the front and the side view show them apart
+    step = np.array([max(np.ptp(v[:, k]) for v, _ in models.values()) * 1.15 for k in (0, 1)] + [0.0])
+    shown = {name: (v + i * step, f) for i, (name, (v, f)) in enumerate(models.items())}
+    render_spine_png(shown, png_path, max_faces_per_level=30000,
+                     title=f"{level} standard model: marching cubes, CDT boundary, decimated "
+                           f"(shown shifted by {step[0]:.0f} mm in x, {step[1]:.0f} mm in y)")

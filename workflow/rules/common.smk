@@ -1,21 +1,26 @@
 # Config and sheet validation, wildcard constraints and input functions.
+import re
 from pathlib import Path
 
 from snakemake.utils import validate
 
-from vertebraflow.sheets import load_vertebrae
+from vertebraflow.sheets import load_subjects, load_vertebrae
 
 
 validate(config, schema="../schemas/config.schema.yaml")
 
 VERTEBRAE = load_vertebrae(config["vertebrae"], workflow.source_path("../schemas/vertebrae.schema.yaml"))
 LEVELS = sorted(VERTEBRAE)
+SUBJECTS = load_subjects(
+    config["subjects"], workflow.source_path("../schemas/subjects.schema.yaml"), set(LEVELS)
+)
 
 STD = "results/standard/{level}"
 
 
 wildcard_constraints:
-    level=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
+    level="|".join(re.escape(level) for level in LEVELS),
+    subject=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
 
 
 def vertebra(wildcards):
@@ -33,12 +38,32 @@ def label_map(wildcards):
     return [row["label_map"]] if "label_map" in row else []
 
 
+def landmark_override(wildcards):
+    row = vertebra(wildcards)
+    return [row["landmarks"]] if "landmarks" in row else []
+
+
+def control_points(wildcards):
+    return SUBJECTS[wildcards.subject][wildcards.level]
+
+
+def subject_levels(wildcards):
+    return sorted(SUBJECTS[wildcards.subject])
+
+
 def all_outputs():
     per_level = [
         "volume.nii.gz", "geometry.json", "mask_binary.nii.gz", "mask_multilevel.nii.gz",
         "mask.nii.gz", "segmentation.tsv", "mc.ply", "cdt.vtu", "cdt_surface.ply", "decimated.ply",
+        "landmarks.csv", "landmarks.mrk.json", "models.png",
     ]
-    return expand(f"{STD}/{{name}}", level=LEVELS, name=per_level) + [
-        "results/tables/mesh_comparison.tsv",
-        "results/tables/segmentation.tsv",
-    ]
+    per_subject = ["spine.vtm", "spine.ply", "spine.png", "indices.json"]
+    return (
+        expand(f"{STD}/{{name}}", level=LEVELS, name=per_level)
+        + expand("results/subjects/{subject}/{name}", subject=sorted(SUBJECTS), name=per_subject)
+        + [
+            "results/tables/mesh_comparison.tsv",
+            "results/tables/segmentation.tsv",
+            "results/tables/deformation.tsv",
+        ]
+    )

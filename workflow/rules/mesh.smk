@@ -88,3 +88,24 @@ rule compare_meshes:
         runtime=10,
     script:
         "../scripts/compare_meshes.py"
+
+
+rule render_standard:
+    """Picture of the standard model: marching cubes, CDT boundary and decimated."""
+    input:
+        mc=f"{STD}/mc.ply",
+        cdt=f"{STD}/cdt_surface.ply",
+        decimated=f"{STD}/decimated.ply",
+    output:
+        report(f"{STD}/models.png", caption="../report/models.rst", category="Standard models",
+               labels={"level": "{level}"}),
+    log:
+        "results/logs/render_standard/{level}.log",
+    conda:
+        "../envs/vertebraflow.yaml"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    script:
+        "../scripts/render_standard.py"

@@ -8,8 +8,10 @@ rule tables:
         decimated=expand(f"{STD}/decimated.json", level=LEVELS),
         comparison=expand(f"{STD}/mc_vs_cdt.json", level=LEVELS),
     output:
-        mesh_comparison="results/tables/mesh_comparison.tsv",
-        segmentation="results/tables/segmentation.tsv",
+        mesh_comparison=report("results/tables/mesh_comparison.tsv", caption="../report/mesh_comparison.rst",
+                               category="Tables"),
+        segmentation=report("results/tables/segmentation.tsv", caption="../report/segmentation.rst",
+                            category="Tables"),
     params:
         levels=LEVELS,
     log:

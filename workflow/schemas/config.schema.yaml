@@ -92,3 +92,21 @@ properties:
         type: integer
         minimum: 20
         default: 500
+  kriging:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      drift:
+        enum: [constant, linear, quadratic]
+        default: linear
+        description: drift c(x) of the paper's eq. 10 (quadratic needs >= 10 control points)
+      kernel:
+        enum: [linear, cubic, thin_plate_spline]
+        default: linear
+        description: "K(h): h (the paper), h^3, or h^2 log h"
+      nugget:
+        type: number
+        minimum: 0
+        default: 0.0
+        description: smoothing; 0 interpolates the control points exactly

@@ -4,8 +4,8 @@ type: object
 properties:
   level:
     type: string
-    pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"
-    description: vertebra id (e.g. L3); used in output paths, so no path separators or spaces
+    pattern: "^[A-Za-z0-9][A-Za-z0-9.-]*$"
+    description: vertebra id (e.g. L3); used in output paths, so no path separators, spaces or underscores
   dicom:
     type: string
     minLength: 1
@@ -25,6 +25,9 @@ properties:
     type: string
     pattern: "^\\s*-?[0-9.]+(\\s*,\\s*-?[0-9.]+){5}\\s*$"
     description: region xmin,xmax,ymin,ymax,zmin,zmax in patient mm (LPS), used without a label map
+  landmarks:
+    type: string
+    description: optional file (CSV landmark,x,y,z or 3D Slicer .mrk.json) that replaces the detected control points
 required: [level, dicom]
 dependentRequired:
   label_map: [label]

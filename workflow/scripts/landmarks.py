@@ -1,0 +1,12 @@
+from vertebraflow.logs import rule_logging
+from vertebraflow.stages import landmarks
+
+with rule_logging(snakemake.log[0]):
+    landmarks(
+        snakemake.input.mask,
+        snakemake.input.mesh,
+        snakemake.output.csv,
+        snakemake.output.mrk,
+        override=snakemake.input.override[0] if snakemake.input.override else None,
+        level=snakemake.wildcards.level,
+    )
