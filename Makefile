@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 CORES  ?= 2
 
-.PHONY: setup run test lint bench clean
+.PHONY: setup run test lint bench example-subjects clean
 
 setup: $(STAMP)
 
@@ -29,6 +29,15 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_stages.py
+
+# Regenerate the bundled example subjects from the standard models' landmarks
+# (see tools/make_example_subjects.py for how each is made).
+example-subjects: $(STAMP)
+	printf 'subject\tlevel\tcontrol_points\n' > /tmp/vertebraflow-no-subjects.tsv
+	$(BIN)/snakemake --cores $(CORES) --config subjects=/tmp/vertebraflow-no-subjects.tsv -- \
+		results/standard/L1/landmarks.csv results/standard/L2/landmarks.csv results/standard/L3/landmarks.csv \
+		results/standard/L4/landmarks.csv results/standard/L5/landmarks.csv
+	$(BIN)/python tools/make_example_subjects.py
 
 clean:
 	rm -rf results .snakemake

@@ -36,7 +36,8 @@ def boundary_voxel_centres(mask_img):
 def test_all_outputs_exist(workflow_run):
     for level in LEVELS:
         for name in ["volume.nii.gz", "geometry.json", "mask_binary.nii.gz", "mask_multilevel.nii.gz",
-                     "mask.nii.gz", "segmentation.tsv", "mc.ply", "cdt.vtu", "cdt_surface.ply", "decimated.ply"]:
+                     "mask.nii.gz", "segmentation.tsv", "mc.ply", "cdt.vtu", "cdt_surface.ply", "decimated.ply",
+                     "landmarks.csv", "landmarks.mrk.json", "models.png"]:
             assert std(workflow_run, level, name).stat().st_size > 0, (level, name)
 
 
@@ -127,3 +128,69 @@ def test_changing_levels_reruns_segmentation_and_downstream_only(workflow_run):
     for rule in ("segment", "marching_cubes", "cdt", "decimate", "tables"):
         assert rule in stats, (rule, stats)
     assert int(stats["segment"]) == len(LEVELS)
+
+
+# ------------------------------------------------------------------ personalisation
+SUBJECTS = {"paper_subject1": ["L2"], "paper_subject2": ["L1"], "scoliosis_demo": ["L1", "L2", "L3", "L4", "L5"]}
+
+
+@pytest.mark.parametrize("level", ["L1", "L2", "L3", "L4", "L5"])
+def test_landmarks_on_surface_left_is_left_front_is_anterior(workflow_run, level):
+    from vertebraflow.landmarks_io import LANDMARKS, read_points
+
+    pts = read_points(std(workflow_run, level, "landmarks.csv"))
+    assert set(pts) == set(LANDMARKS)
+    assert read_points(std(workflow_run, level, "landmarks.mrk.json")).keys() == pts.keys()
+    v, f = io.read_ply(std(workflow_run, level, "mc.ply"))
+    d = mesh.point_to_surface_distance(np.array(list(pts.values())), v, f)
+    assert d.max() <= 2.0, d
+    for side in ("front", "back"):  # LPS: +x is patient left, -y is anterior
+        assert pts[f"left_pedicle_{side}"][0] > pts[f"right_pedicle_{side}"][0] + 10
+    assert pts["endplate_center_front"][1] < pts["endplate_center_back"][1]
+
+
+def test_deformation_table_interpolates_and_keeps_tets(workflow_run):
+    t = pd.read_csv(workflow_run / "results/tables/deformation.tsv", sep="\t")
+    assert sorted(zip(t["subject"], t["level"])) == sorted((s, lv) for s, lvs in SUBJECTS.items() for lv in lvs)
+    assert (t["max_control_point_residual_mm"] < 1e-6).all()
+    assert (t["inverted_tets"] == 0).all()
+
+
+def test_personalised_vertebra_hits_the_subject_points(workflow_run):
+    """The kriged standard landmarks land on the subject's final points (independent re-read)."""
+    from vertebraflow.kriging import KrigingDeformation
+    from vertebraflow.landmarks_io import read_points
+
+    initial = read_points(std(workflow_run, "L2", "landmarks.csv"))
+    final = read_points(workflow_run / "data/subjects/paper_subject1/L2.csv")
+    v0, _ = io.read_ply(std(workflow_run, "L2", "mc.ply"))
+    v1, _ = io.read_ply(workflow_run / "results/subjects/paper_subject1/L2.ply")
+    np.testing.assert_allclose(KrigingDeformation(initial, final).apply(v0), v1, atol=1e-6)
+
+
+def test_scoliosis_demo_cobb_matches_imposed(workflow_run):
+    truth = io.read_json(workflow_run / "data/subjects/scoliosis_demo/truth.json")
+    idx = io.read_json(workflow_run / "results/subjects/scoliosis_demo/indices.json")
+    assert abs(idx["cobb"]["angle_deg"] - truth["cobb_deg"]) <= 0.5
+    assert {idx["cobb"]["upper_level"], idx["cobb"]["lower_level"]} == {truth["upper_level"], truth["lower_level"]}
+    assert idx["lordosis"]["angle_deg"] is not None
+
+
+def test_stacked_spine_files_open(workflow_run):
+    import meshio
+
+    from vertebraflow.spine import read_multiblock
+
+    base = workflow_run / "results/subjects/scoliosis_demo"
+    blocks = read_multiblock(base / "spine.vtm")
+    assert sorted(blocks) == SUBJECTS["scoliosis_demo"]
+    m = meshio.read(base / "spine.ply")
+    labels = np.asarray(m.point_data["level"])
+    assert len(np.unique(labels)) == 5 and len(labels) == sum(len(v) for v, _ in blocks.values())
+    assert (base / "spine.png").stat().st_size > 10_000
+
+
+def test_report_builds(workflow_run):
+    snakemake(workflow_run, "--report", "results/report.html")
+    html = (workflow_run / "results/report.html").read_text(errors="ignore")
+    assert "mesh_comparison.tsv" in html and "spine.png" in html

@@ -3,9 +3,7 @@
 Run after the standard models' landmarks exist (the Makefile target
 ``make example-subjects`` does both):
 
-    .venv/bin/snakemake --cores 2 --config subjects=config/no_subjects.tsv -- \
-        results/standard/L{1,2,3,4,5}/landmarks.csv
-    .venv/bin/python tools/make_example_subjects.py
+    make example-subjects   (the landmarks of L1-L5, then this script)
 
 paper_subject1 (L2), paper_subject2 (L1)
     The paper's Tables 2 and 3 (data/control_points/paper_subject{1,2}.csv) give initial
