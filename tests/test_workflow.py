@@ -120,8 +120,10 @@ def test_rerun_with_nothing_changed_does_nothing(workflow_run):
     assert "Nothing to be done" in res.stdout + res.stderr
 
 
-def test_changing_levels_reruns_segmentation_and_downstream_only(workflow_run):
-    res = snakemake(workflow_run, "-n", "--config", "segmentation={levels: 4}")
+def test_changing_levels_reruns_segmentation_and_downstream_only(workflow_run, tmp_path):
+    override = tmp_path / "levels4.yaml"
+    override.write_text("segmentation:\n  levels: 4\n")
+    res = snakemake(workflow_run, "-n", "--configfile", str(override))
     out = res.stdout + res.stderr
     stats = dict(re.findall(r"^(\w+)\s+(\d+)$", out, flags=re.M))
     assert "ingest" not in stats and "roi" not in stats, stats
