@@ -74,15 +74,7 @@ import numpy as np
 import SimpleITK as sitk
 from scipy import ndimage as ndi
 
-#: Landmark names, in the order of the workflow's landmark files.
-LANDMARK_NAMES = (
-    "endplate_center_front",
-    "endplate_center_back",
-    "left_pedicle_front",
-    "left_pedicle_back",
-    "right_pedicle_front",
-    "right_pedicle_back",
-)
+from .landmarks_io import LANDMARKS as LANDMARK_NAMES  # one list of names, kept in landmarks_io
 
 #: Grid spacing (mm) of the frame-aligned analysis volume.
 WORK_SPACING_MM = 1.0
