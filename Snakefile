@@ -25,3 +25,13 @@ rule all:
     input:
         all_outputs(),
     default_target: True
+
+
+# After every run, results/failed.tsv lists the jobs whose last run failed, with the
+# reason from their log (one line per item; empty when all went well).
+onsuccess:
+    summarise_failures("results/logs", "results/failed.tsv")
+
+
+onerror:
+    summarise_failures("results/logs", "results/failed.tsv")

@@ -3,6 +3,9 @@
 vertebrae: config/vertebrae.tsv   # standard-model sheet
 subjects: config/subjects.tsv     # subject sheet (personalisation)
 
+ingest:
+  resample_uneven_slices: false  # true: resample uneven slice gaps (missing slice) instead of refusing
+
 roi:
   margin_mm: 10          # around the label's bounding box
 

@@ -2,10 +2,28 @@
 
 Everything downstream (thresholds in HU, meshes in mm) trusts this stage, so it
 refuses anything it cannot represent exactly -- mixed series, missing or uneven
-slices, gantry tilt, multi-frame objects -- instead of guessing. Geometry is
-taken from Image Position/Orientation (Patient) only, in LPS millimetres, the
-frame SimpleITK uses; slice order comes from the positions, never from file
-names or InstanceNumber. Patient-identifying attributes are never copied out.
+slices, gantry tilt, multi-frame objects, non-CT objects -- instead of guessing.
+Geometry is taken from Image Position/Orientation (Patient) only, in LPS
+millimetres, the frame SimpleITK uses; slice order comes from the positions,
+never from file names or InstanceNumber. Patient-identifying attributes are
+never copied out (nor logged: messages name files, UIDs and descriptions only).
+
+Skipped with a warning (never part of a volume): non-DICOM files, DICOMDIR,
+objects without pixels and localiser / scout images (ImageType contains
+LOCALIZER). An image of another orientation that is *not* flagged as a
+localiser is refused, since it cannot be told apart from a broken series.
+
+Uneven slice gaps (a missing slice, or a stack mixing gaps) are refused unless
+``resample_uneven=True`` (config ``ingest: {resample_uneven_slices: true}``):
+the stack is then resampled along the slice normal to a uniform grid from the
+first to the last slice whose step is the *median* gap (rounded so that the
+first and last slices lie on the grid; a single missing slice therefore keeps
+every original slice unchanged and fills the hole). Each new slice is the
+linear interpolation of its two neighbouring original slices (rounded to the
+nearest HU when the scan is integral); geometry.json then lists the original
+positions (``source_slice_positions``) and ``resampled_uneven_slices: true``.
+The median rather than the smallest gap keeps the scan's own resolution and
+does not multiply the volume because of one close pair of slices.
 """
 from __future__ import annotations
 
@@ -20,6 +38,7 @@ from pydicom.uid import UID
 logger = logging.getLogger("vertebraflow.dicom")
 
 DICOMDIR_SOP_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
+CT_IMAGE_SOP_CLASS = "1.2.840.10008.5.1.4.1.1.2"  # CT Image Storage (one slice per file)
 MAX_TILT_DEG = 0.5                            # stacking direction vs. slice normal
 GAP_RTOL, GAP_ATOL_MM = 0.01, 0.01            # allowed deviation of a slice gap
 PLANE_ATOL = 1e-4                             # pixel spacing (mm) / direction cosines
@@ -29,7 +48,7 @@ class DicomError(ValueError):
     """A series that cannot be turned into a regular HU volume without guessing."""
 
 
-def read_series(folder, series_uid=None):
+def read_series(folder, series_uid=None, resample_uneven=False):
     """Read one CT series from ``folder`` as a HU volume with patient geometry.
 
     Parameters
@@ -39,6 +58,9 @@ def read_series(folder, series_uid=None):
         non-DICOM files, DICOMDIR and objects without pixels are skipped).
     series_uid : str, optional
         SeriesInstanceUID to read when the folder holds several series.
+    resample_uneven : bool
+        Resample a stack with uneven gaps (e.g. a missing slice) onto a uniform
+        grid along the slice normal instead of refusing it (module docstring).
 
     Returns
     -------
@@ -64,12 +86,18 @@ def read_series(folder, series_uid=None):
     rows, cols, (dy, dx), iop = _common_plane(files)
     row_cos, col_cos = iop[:3], iop[3:]
     normal = np.cross(row_cos, col_cos)
-    files, ipp, proj = _order_and_check_stack(folder, files, normal)
-    gap = float((proj[-1] - proj[0]) / (len(proj) - 1))
+    files, ipp, proj, uneven = _order_and_check_stack(folder, files, normal, resample_uneven)
 
     slopes = [float(_required(p, ds, "RescaleSlope")) for p, ds in files]
     intercepts = [float(_required(p, ds, "RescaleIntercept")) for p, ds in files]
     volume = _read_pixels(files, rows, cols, slopes, intercepts)
+    source_proj = proj
+    if uneven:
+        volume, proj = resample_uniform(volume, proj)
+        logger.warning("%s: resampled %d unevenly spaced slices onto %d slices %.4f mm apart along the slice "
+                       "normal (linear interpolation; ingest.resample_uneven_slices is true)",
+                       folder, len(source_proj), len(proj), (proj[-1] - proj[0]) / (len(proj) - 1))
+    gap = float((proj[-1] - proj[0]) / (len(proj) - 1))
 
     image = sitk.GetImageFromArray(volume)
     image.SetSpacing((dx, dy, gap))
@@ -85,9 +113,10 @@ def read_series(folder, series_uid=None):
         "spacing": [dx, dy, gap],
         "origin": [float(v) for v in ipp[0]],
         "direction": [float(v) for v in direction.ravel()],
-        "size": [cols, rows, len(files)],
-        "slice_count": len(files),
+        "size": [cols, rows, len(proj)],
+        "slice_count": len(proj),
         "slice_positions": [float(v) for v in proj],
+        "resampled_uneven_slices": bool(uneven),
         "series_instance_uid": uid,
         "transfer_syntax_uid": ",".join(syntaxes),
         "modality": "CT",
@@ -100,7 +129,38 @@ def read_series(folder, series_uid=None):
         "frame": "LPS",
         "units": "mm",
     }
+    if uneven:
+        geometry["source_slice_count"] = len(source_proj)
+        geometry["source_slice_positions"] = [float(v) for v in source_proj]
     return image, geometry
+
+
+def resample_uniform(volume, positions):
+    """Resample slices at increasing ``positions`` (mm) onto a uniform grid.
+
+    The grid runs from the first to the last position with a step close to the
+    median gap (``extent / round(extent / median)``, so both ends are on the
+    grid). Each grid slice is the linear interpolation of the two original
+    slices around it; a grid position within 1 um of an original slice takes
+    that slice unchanged. Integer volumes are rounded to the nearest value and
+    keep their dtype. Returns ``(new_volume, grid_positions)``.
+    """
+    positions = np.asarray(positions, dtype=float)
+    extent = positions[-1] - positions[0]
+    steps = max(1, int(round(extent / float(np.median(np.diff(positions))))))
+    grid = positions[0] + extent * np.arange(steps + 1) / steps
+    grid[-1] = positions[-1]
+    out = np.empty((len(grid),) + volume.shape[1:], dtype=volume.dtype)
+    for k, z in enumerate(grid):
+        near = int(np.argmin(np.abs(positions - z)))
+        if abs(positions[near] - z) < 1e-3:
+            out[k] = volume[near]
+            continue
+        j = min(max(int(np.searchsorted(positions, z, side="right")) - 1, 0), len(positions) - 2)
+        t = round(float((z - positions[j]) / (positions[j + 1] - positions[j])), 6)  # 1e-6: no float noise at .5
+        value = (1.0 - t) * volume[j].astype(np.float64) + t * volume[j + 1].astype(np.float64)
+        out[k] = np.rint(value) if np.issubdtype(volume.dtype, np.integer) else value
+    return out, grid
 
 
 def paper_point_cloud_coordinates(geometry, k, l, slice_index):
@@ -145,6 +205,8 @@ def _scan(folder):
                 raise DicomError(f"{path}: corrupt or truncated DICOM ({sop.name or 'no SOP class'} without "
                                  "Rows/Columns); expected a complete image or a non-image object")
             logger.warning("%s: skipped, DICOM object without pixel data (%s)", path, sop.name)
+        elif "LOCALIZER" in [str(v).upper() for v in _multi(ds.get("ImageType"))]:
+            logger.warning("%s: skipped, localiser / scout image (ImageType %s)", path, "\\".join(_multi(ds.ImageType)))
         else:
             headers.append((path, ds))
     if not headers:
@@ -158,7 +220,8 @@ def _select_series(folder, headers, series_uid):
     for path, ds in headers:
         series.setdefault(str(ds.get("SeriesInstanceUID", "") or ""), []).append((path, ds))
     if series_uid is None and len(series) > 1:
-        raise DicomError(f"{folder}: {len(series)} series found, pass series_uid to choose one:\n" + _describe(series))
+        raise DicomError(f"{folder}: {len(series)} series found, pass series_uid (the vertebrae sheet's series_uid "
+                         "column) to choose one:\n" + _describe(series))
     uid = next(iter(series)) if series_uid is None else str(series_uid)
     if uid not in series:
         raise DicomError(f"{folder}: series_uid {uid!r} not found; available:\n" + _describe(series))
@@ -174,10 +237,21 @@ def _describe(series):
     )
 
 
+def _multi(value):
+    if value is None:
+        return []
+    return [value] if isinstance(value, (str, bytes)) else list(value)
+
+
 def _check_single_ct_frame(path, ds):
     modality = str(ds.get("Modality", "") or "")
     if modality != "CT":
         raise DicomError(f"{path}: Modality is {modality!r}, expected 'CT' (HU thresholds need CT)")
+    sop = str(ds.get("SOPClassUID", "") or ds.file_meta.get("MediaStorageSOPClassUID", "") or "")
+    frames = int(ds.get("NumberOfFrames", 1) or 1)
+    if sop and sop != CT_IMAGE_SOP_CLASS and frames == 1:
+        raise DicomError(f"{path}: SOP class {sop} ({UID(sop).name}), expected {CT_IMAGE_SOP_CLASS} (CT Image "
+                         "Storage); a secondary capture or other object has no trustworthy HU or geometry")
     frames = int(ds.get("NumberOfFrames", 1) or 1)
     if frames > 1:
         raise DicomError(f"{path}: multi-frame object (NumberOfFrames={frames}); expected one slice per file")
@@ -208,8 +282,11 @@ def _common_plane(files):
     return rows, cols, (float(spacing[0]), float(spacing[1])), iop
 
 
-def _order_and_check_stack(folder, files, normal):
-    """Sort slices along the normal; refuse duplicates, uneven gaps and tilt."""
+def _order_and_check_stack(folder, files, normal, resample_uneven=False):
+    """Sort slices along the normal; refuse duplicates, tilt and (unless resampling) uneven gaps.
+
+    Returns ``files, ipp, proj, uneven`` (``uneven`` only when ``resample_uneven``).
+    """
     if len(files) < 2:
         raise DicomError(f"{folder}: series has {len(files)} slice, expected at least 2 for a volume")
     ipp = np.array([_floats(p, ds, "ImagePositionPatient", 3) for p, ds in files])
@@ -224,10 +301,15 @@ def _order_and_check_stack(folder, files, normal):
                          f"({files[i][0].name}, {files[i + 1][0].name}); expected one slice per position")
     nominal = float(np.median(gaps))
     bad = np.flatnonzero(np.abs(gaps - nominal) > max(GAP_RTOL * nominal, GAP_ATOL_MM))
-    if bad.size:
-        where = "; ".join(f"{gaps[i]:.4f} mm between {proj[i]:.4f} and {proj[i + 1]:.4f} mm" for i in bad[:5])
-        raise DicomError(f"{folder}: non-uniform slice gaps (missing slice or uneven spacing): {where}; "
-                         f"expected {nominal:.4f} mm everywhere")
+    uneven = bool(bad.size)
+    if uneven:
+        where = "; ".join(f"{gaps[i]:.4f} mm between {proj[i]:.4f} and {proj[i + 1]:.4f} mm" for i in bad[:8])
+        more = f" (and {bad.size - 8} more)" if bad.size > 8 else ""
+        if not resample_uneven:
+            raise DicomError(f"{folder}: non-uniform slice gaps (missing slice or uneven spacing): {where}{more}; "
+                             f"expected {nominal:.4f} mm everywhere (set ingest: {{resample_uneven_slices: true}} "
+                             "to resample onto a uniform grid instead)")
+        logger.warning("%s: non-uniform slice gaps: %s%s; resampling", folder, where, more)
     # Gantry tilt: positions drift in-plane as they advance along the normal.
     along = proj - proj[0]
     drift = np.linalg.norm(ipp - ipp[0] - along[:, None] * normal, axis=1)
@@ -237,7 +319,7 @@ def _order_and_check_stack(folder, files, normal):
         raise DicomError(f"{folder}: gantry tilt / sheared stack, {tilt.max():.2f} deg between the slice normal and "
                          f"the stacking direction ({files[0][0].name} -> {files[i][0].name}); expected <= "
                          f"{MAX_TILT_DEG} deg (a sheared grid cannot be represented by origin/spacing/direction)")
-    return files, ipp, proj
+    return files, ipp, proj, uneven
 
 
 def _read_pixels(files, rows, cols, slopes, intercepts):

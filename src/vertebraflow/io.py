@@ -20,32 +20,51 @@ def atomic_output(path, suffix=None):
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
 
     The temporary name keeps the target's suffix (e.g. ``.nii.gz``) so writers that
-    pick the format from the extension still work.
+    pick the format from the extension still work. A failing write (disk full,
+    read-only folder) raises ``OSError`` naming ``path`` and leaves nothing behind.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if suffix is None:
         suffix = "".join(path.suffixes) or ".tmp"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+        os.close(fd)
         yield Path(tmp)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs should be readable like any file
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as exc:
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        if isinstance(exc, OSError) and not str(exc).startswith("cannot write"):
+            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from exc
         raise
 
 
 def write_image(image, path):
-    """Write a SimpleITK image atomically (format from the extension, compressed)."""
+    """Write a SimpleITK image atomically (format from the extension, compressed).
+
+    The file is read back before it is renamed into place: ITK's NIfTI writer can
+    leave a truncated file on a full disk without reporting an error.
+    """
+    import errno
+
     import SimpleITK as sitk
 
     with atomic_output(path) as tmp:
         sitk.WriteImage(image, str(tmp), useCompression=True)
+        try:
+            back = sitk.ReadImage(str(tmp))
+            ok = back.GetSize() == image.GetSize() and np.array_equal(
+                sitk.GetArrayViewFromImage(back), sitk.GetArrayViewFromImage(image))
+        except RuntimeError:
+            ok = False
+        if not ok:
+            raise OSError(errno.EIO, f"cannot write {path}: written file is incomplete (disk full?)")
 
 
 def read_image(path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -15,15 +16,24 @@ from . import io, mesh
 log = logging.getLogger("vertebraflow")
 
 
-def ingest(folder, volume_path, geometry_path, series_uid=None):
-    """DICOM series -> ``volume.nii.gz`` (HU) + ``geometry.json`` (no patient identifiers)."""
+def ingest(folder, volume_path, geometry_path, series_uid=None, resample_uneven_slices=False):
+    """DICOM series -> ``volume.nii.gz`` (HU) + ``geometry.json`` (no patient identifiers).
+
+    ``resample_uneven_slices`` (config ``ingest.resample_uneven_slices``) resamples a stack
+    with uneven gaps onto a uniform grid instead of refusing it (see ``vertebraflow.dicom``).
+    """
     from .dicom import read_series
 
     t0 = time.perf_counter()
-    image, geometry = read_series(folder, series_uid=series_uid)
+    image, geometry = read_series(folder, series_uid=series_uid, resample_uneven=bool(resample_uneven_slices))
     geometry["seconds"] = time.perf_counter() - t0
-    io.write_image(image, volume_path)
-    io.write_json(geometry, geometry_path)
+    try:
+        io.write_image(image, volume_path)
+        io.write_json(geometry, geometry_path)
+    except OSError as exc:
+        if Path(volume_path).exists():  # both outputs or neither
+            Path(volume_path).unlink()
+        raise OSError(exc.errno, f"ingest: {exc.strerror}") from exc
     log.info("ingested %d slices %s from %s", geometry["slice_count"], geometry["size"], folder)
 
 

@@ -4,6 +4,7 @@ from pathlib import Path
 
 from snakemake.utils import validate
 
+from vertebraflow.failures import summarise_failures
 from vertebraflow.sheets import load_subjects, load_vertebrae
 
 

@@ -8,6 +8,7 @@ rule ingest:
     params:
         folder=lambda wc: vertebra(wc)["dicom"],
         series_uid=lambda wc: vertebra(wc).get("series_uid"),
+        resample_uneven_slices=config.get("ingest", {}).get("resample_uneven_slices", False),
     log:
         "results/logs/ingest/{level}.log",
     benchmark:

@@ -13,6 +13,19 @@ properties:
     type: string
     default: config/subjects.tsv
     description: subject sheet (TSV) with each subject's final control points
+  ingest:
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      resample_uneven_slices:
+        type: boolean
+        default: false
+        description: >
+          false (default) refuses a series with uneven slice gaps (missing slice, mixed gaps) naming the
+          positions; true resamples it along the slice normal onto a uniform grid whose step is the median
+          gap (first and last slices on the grid), each new slice linearly interpolated between its two
+          neighbouring slices (rounded to whole HU); geometry.json keeps the original positions
   roi:
     type: object
     default: {}

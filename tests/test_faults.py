@@ -1,0 +1,224 @@
+"""Faults: a broken subject in a --keep-going cohort, a SIGKILL mid-run, determinism, a full or
+read-only results disk, and no patient identifier anywhere a run writes.
+
+The workflow runs use one level (L3) on a coarse grid (resample_mm 3, Poisson depth 5, 4 mm
+CDT edges, 100-vertex decimation) so each takes ~20 s; the algorithms are the same.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from vertebraflow import io, stages
+from vertebraflow.failures import summarise_failures
+
+from conftest import LUMBAR_DICOM, REPO, make_workdir, snakemake
+
+MESH_FILES = ["mc.ply", "cdt.vtu", "cdt_surface.ply", "decimated.ply", "segmentation.tsv", "volume.nii.gz",
+              "mask.nii.gz", "landmarks.csv"]
+TARGETS = [f"results/standard/L3/{n}" for n in MESH_FILES if n != "landmarks.csv"]
+TARGETS += ["results/tables/mesh_comparison.tsv", "results/tables/segmentation.tsv"]
+IDENTIFIERS = [b"ANON^LUMBAR", b"EX0001", b"ANON LUMBAR"]
+
+
+def small_workdir(path, broken=True):
+    wd = make_workdir(path)
+    v = (wd / "config" / "vertebrae.tsv").read_text().splitlines()
+    (wd / "config" / "vertebrae.tsv").write_text("\n".join([v[0]] + [r for r in v if r.startswith("L3\t")]) + "\n")
+    rows = ["subject\tlevel\tcontrol_points", "good\tL3\tdata/subjects/scoliosis_demo/L3.csv"]
+    if broken:
+        bad = (REPO / "data/subjects/scoliosis_demo/L3.csv").read_text().splitlines()
+        bad[3] = re.sub(r",[^,]+$", ",nan", bad[3])  # one coordinate NaN
+        (wd / "broken_L3.csv").write_text("\n".join(bad) + "\n")
+        rows.append("broken\tL3\tbroken_L3.csv")
+    (wd / "config" / "subjects.tsv").write_text("\n".join(rows) + "\n")
+    cfg = (wd / "config" / "config.yaml").read_text()
+    for a, b in [("resample_mm: 1.0", "resample_mm: 3.0"), ("poisson_depth: 9", "poisson_depth: 5"),
+                 ("edge_length_mm: 1.0", "edge_length_mm: 4.0"), ("target_vertices: 500", "target_vertices: 100")]:
+        assert a in cfg
+        cfg = cfg.replace(a, b)
+    (wd / "config" / "config.yaml").write_text(cfg)
+    return wd
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory):
+    """The uninterrupted reference: --keep-going over 'good' and 'broken' (NaN control point)."""
+    wd = small_workdir(tmp_path_factory.mktemp("cohort"))
+    res = snakemake(wd, "--keep-going", check=False)
+    summarise_failures(wd / "results/logs", wd / "results/failed.tsv")
+    return wd, res
+
+
+
+@pytest.mark.slow
+def test_keep_going_finishes_the_good_subject_and_reports_the_broken_one(cohort):
+    wd, res = cohort
+    assert res.returncode != 0
+    for name in ["spine.vtm", "spine.ply", "spine.png", "indices.json", "L3.ply", "L3_decimated.ply", "L3.vtu"]:
+        assert (wd / "results/subjects/good" / name).stat().st_size > 0, name
+    for name in MESH_FILES + ["models.png", "landmarks.mrk.json"]:
+        assert (wd / "results/standard/L3" / name).stat().st_size > 0, name
+    assert (wd / "results/tables/mesh_comparison.tsv").exists()
+    assert not list((wd / "results/subjects").glob("broken/*"))  # nothing half-made for it
+    log = (wd / "results/logs/personalise/broken_L3.log").read_text()
+    assert "ERROR" in log and "broken_L3.csv" in log and "nan" in log.lower(), log
+    failed = pd.read_csv(wd / "results/failed.tsv", sep="\t")
+    assert list(failed.columns) == ["rule", "item", "reason", "log"]
+    assert failed[["rule", "item"]].values.tolist() == [["personalise", "broken_L3"]], failed
+    assert "broken_L3.csv" in failed["reason"][0] and failed["log"][0].endswith("personalise/broken_L3.log")
+
+
+@pytest.mark.slow
+def test_no_patient_identifiers_in_outputs_logs_or_report(cohort):
+    wd, _ = cohort
+    # a report needs every output of the DAG: drop the broken subject, finish, then report
+    sheet = wd / "config" / "subjects.tsv"
+    sheet.write_text("".join(line for line in sheet.read_text().splitlines(True) if not line.startswith("broken")))
+    snakemake(wd)
+    res = snakemake(wd, "--report", "results/report.html", check=False)
+    assert (wd / "results/report.html").exists(), res.stdout[-2000:] + res.stderr[-3000:]
+    files = [p for p in (wd / "results").rglob("*") if p.is_file()]
+    files += [p for p in (wd / ".snakemake" / "log").glob("*") if p.is_file()]
+    assert len(files) > 40 and any(p.name == "report.html" for p in files)
+    for path in files:
+        raw = path.read_bytes()
+        for ident in IDENTIFIERS:
+            assert ident not in raw, (ident, path)
+    # the identifiers are really in the input (the check can fail)
+    raw = (LUMBAR_DICOM / "IM0001.dcm").read_bytes()
+    assert IDENTIFIERS[0] in raw and IDENTIFIERS[1] in raw
+
+
+def _job_stats(text):
+    """Rule names in snakemake's 'Job stats' table."""
+    block = text.split("Job stats:", 1)[1].split("\n\n", 1)[0]
+    rows = [line.split() for line in block.splitlines()]
+    return {r[0] for r in rows if len(r) == 2 and r[1].isdigit() and r[0] != "total"}
+
+
+@pytest.mark.slow
+def test_sigkill_mid_cdt_then_rerun_redoes_only_the_unfinished(cohort, tmp_path):
+    ref, _ = cohort
+    wd = small_workdir(tmp_path / "killed")
+    cmd = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / "Snakefile"), "--directory", str(wd),
+           "--cores", "2", *TARGETS]
+    proc = subprocess.Popen(cmd, cwd=wd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    cdt_log = wd / "results/logs/cdt/L3.log"
+    deadline = time.monotonic() + 120
+    try:
+        while not cdt_log.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)  # the job is importing its libraries or inside Poisson / TetGen
+        assert proc.poll() is None and cdt_log.exists(), "snakemake ended before cdt could be interrupted"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the whole group: snakemake and its job scripts
+        proc.wait()
+    out = wd / "results/standard/L3"
+    assert not (out / "cdt.vtu").exists() and not (out / "cdt_surface.ply").exists()
+    # whatever carries a final name is complete (identical to the reference); temp names start with '.'
+    for path in out.iterdir():
+        if not path.name.startswith(".") and path.name in MESH_FILES:
+            assert path.read_bytes() == (ref / "results/standard/L3" / path.name).read_bytes(), path.name
+    assert list((wd / ".snakemake" / "incomplete").iterdir()), "snakemake should mark the killed job incomplete"
+
+    # SIGKILL leaves snakemake's lock: the next run refuses until `snakemake --unlock`
+    assert list((wd / ".snakemake" / "locks").iterdir())
+    snakemake(wd, "--unlock")
+    res = snakemake(wd, "--rerun-incomplete", *TARGETS)
+    ran = _job_stats(res.stdout + res.stderr)
+    assert "cdt" in ran and not ran & {"ingest", "roi", "segment"}, ran
+    for name in MESH_FILES:  # equal to the uninterrupted run (and so deterministic across runs)
+        if name == "landmarks.csv":  # not a target of this run
+            continue
+        assert (out / name).read_bytes() == (ref / "results/standard/L3" / name).read_bytes(), name
+    for table in ["mesh_comparison.tsv", "segmentation.tsv"]:
+        a = pd.read_csv(wd / "results/tables" / table, sep="\t")
+        b = pd.read_csv(ref / "results/tables" / table, sep="\t")
+        keep = [c for c in a.columns if "seconds" not in c]  # wall-clock timings differ
+        pd.testing.assert_frame_equal(a[keep], b[keep])
+
+
+@pytest.mark.slow
+def test_volume_is_bitwise_reproducible(cohort, tmp_path):
+    ref, _ = cohort
+    stages.ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json")
+    assert (tmp_path / "volume.nii.gz").read_bytes() == (ref / "results/standard/L3/volume.nii.gz").read_bytes()
+    a, b = io.read_json(tmp_path / "geometry.json"), io.read_json(ref / "results/standard/L3/geometry.json")
+    a.pop("seconds"), b.pop("seconds")  # the only run-dependent field
+    assert a == b
+
+
+# --- full / read-only results disk -------------------------------------------------------
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """A 64 KiB tmpfs (root only); skipped where mounting is not allowed."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_disk_full_gives_clear_error_and_no_output(tiny_fs):
+    out = tiny_fs / "L3"
+    with pytest.raises(OSError, match=r"ingest: cannot write .*/L3/volume.nii.gz") as err:
+        stages.ingest(LUMBAR_DICOM, out / "volume.nii.gz", out / "geometry.json")
+    assert err.value.errno in (errno.ENOSPC, errno.EIO)
+    assert list(out.iterdir()) == []  # neither a truncated volume nor a temp file
+
+
+def test_read_only_results_gives_clear_error_and_no_output(tiny_fs):
+    (tiny_fs / "L3").mkdir()
+    subprocess.run(["mount", "-o", "remount,ro", str(tiny_fs)], check=True)
+    with pytest.raises(OSError, match=r"ingest: cannot write .*/L3/volume.nii.gz: Read-only file system") as err:
+        stages.ingest(LUMBAR_DICOM, tiny_fs / "L3" / "volume.nii.gz", tiny_fs / "L3" / "geometry.json")
+    assert err.value.errno == errno.EROFS
+    assert list((tiny_fs / "L3").iterdir()) == []
+
+
+def test_geometry_write_failure_leaves_neither_output(tmp_path, monkeypatch):
+    def full(obj, path):  # the disk fills while the geometry is written
+        with io.atomic_output(path):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(io, "write_json", full)
+    with pytest.raises(OSError, match=r"cannot write .*geometry.json: No space left on device"):
+        stages.ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_disk_full_through_the_workflow(tiny_fs, tmp_path):
+    wd = small_workdir(tmp_path / "wd", broken=False)
+    out = wd / "results/standard/L3"
+    out.mkdir(parents=True)
+    if subprocess.run(["mount", "--bind", str(tiny_fs), str(out)], capture_output=True).returncode != 0:
+        pytest.skip("cannot bind-mount here")
+    try:
+        res = snakemake(wd, "results/standard/L3/geometry.json", check=False)
+        assert res.returncode != 0
+        log = (wd / "results/logs/ingest/L3.log").read_text()
+        assert "ingest: cannot write results/standard/L3/volume.nii.gz" in log, log
+        assert list(out.iterdir()) == []
+        table = summarise_failures(wd / "results/logs", wd / "results/failed.tsv")
+        assert table[["rule", "item"]].values.tolist() == [["ingest", "L3"]]
+        assert "cannot write results/standard/L3/volume.nii.gz" in table["reason"][0]
+    finally:
+        subprocess.run(["umount", "-l", str(out)], check=False)

@@ -1,0 +1,333 @@
+"""Hostile inputs: bad DICOM series and bad sheets, refused (or repaired on request) with clear messages.
+
+Every bad input is built here from the bundled real series (edited copies in tmp_path);
+tests/test_dicom.py already covers shuffled names + README/thumbnail, missing slice,
+uneven gap, duplicates, gantry tilt, two series, MR, inconsistent spacing/orientation,
+multi-frame, truncated files, empty / missing folders and objects without pixels.
+The workflow-level tests (``slow``) run only ingest/roi/segment on small sheets.
+"""
+from __future__ import annotations
+
+import logging
+import random
+import shutil
+
+import numpy as np
+import pandas as pd
+import pydicom
+import pytest
+import SimpleITK as sitk
+
+from vertebraflow.dicom import DicomError, read_series
+
+from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, make_workdir, snakemake
+
+LUMBAR_UID = "1.2.826.0.1.3680043.8.498.136277145527.1"
+NAMES5 = [f"IM{i:04d}.dcm" for i in range(1, 6)]
+
+
+@pytest.fixture(scope="module")
+def lumbar():
+    return read_series(LUMBAR_DICOM)
+
+
+def copy_slices(dst, names=None, src=LUMBAR_DICOM):
+    dst.mkdir(parents=True, exist_ok=True)
+    for path in sorted(src.iterdir()) if names is None else [src / n for n in names]:
+        shutil.copy(path, dst / path.name)
+    return dst
+
+
+def edit(path, **attrs):
+    ds = pydicom.dcmread(path)
+    for name, value in attrs.items():
+        setattr(ds, name, value)
+    ds.save_as(path)
+
+
+def hu(path):
+    ds = pydicom.dcmread(path)
+    return ds.pixel_array.astype(np.int32) * int(ds.RescaleSlope) + int(ds.RescaleIntercept)
+
+
+# --- stray files: DICOMDIR ------------------------------------------------------------
+
+
+def test_random_names_with_dicomdir_readme_thumbnail(tmp_path, lumbar, caplog):
+    from pydicom.fileset import FileSet
+
+    folder = tmp_path / "export"
+    folder.mkdir()
+    rng = random.Random(11)
+    files = sorted(LUMBAR_DICOM.iterdir())
+    for src, name in zip(files, rng.sample(range(10**6), len(files))):
+        shutil.copy(src, folder / f"{name:06d}")  # no .dcm, order unrelated to position
+    fs = FileSet()  # a real DICOMDIR (written elsewhere, only the index file is copied in)
+    for src in files[:3]:
+        ds = pydicom.dcmread(src)
+        ds.StudyID = ds.get("StudyID") or "1"  # required by the DICOMDIR's study record
+        fs.add(ds)
+    fs.write(tmp_path / "fs")
+    shutil.copy(tmp_path / "fs" / "DICOMDIR", folder / "DICOMDIR")
+    (folder / "README").write_text("exported by a PACS\n")
+    sitk.WriteImage(sitk.Image(8, 8, sitk.sitkUInt8), str(folder / "thumbnail.jpg"))
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+        image, geometry = read_series(folder)
+    warned = caplog.text
+    assert "DICOMDIR" in warned and "README" in warned and "thumbnail.jpg" in warned
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(image), sitk.GetArrayFromImage(lumbar[0]))
+    assert image.GetOrigin() == lumbar[0].GetOrigin() and image.GetSpacing() == lumbar[0].GetSpacing()
+
+
+# --- uneven gaps: refused by default, resampled on request -------------------------------
+
+
+POSITIONS = [0.0, 3.0, 6.0, 12.0, 13.1, 15.0, 18.0, 25.0, 27.0]  # gaps 3 3 6 1.1 1.9 3 3 7 2
+
+
+def _uneven_stack(folder, positions=POSITIONS):
+    names = [f"IM{i + 1:04d}.dcm" for i in range(len(positions))]
+    copy_slices(folder, names)
+    order = list(range(len(positions)))
+    random.Random(5).shuffle(order)
+    for name, k in zip(names, order):
+        edit(folder / name, ImagePositionPatient=[-185.0437, -311.319, 100.0 + positions[k]])
+    return {100.0 + positions[k]: hu(folder / name) for name, k in zip(names, order)}
+
+
+def test_uneven_gaps_1_1_to_7_mm_refused_naming_positions(tmp_path):
+    _uneven_stack(tmp_path)
+    with pytest.raises(DicomError, match="non-uniform slice gaps") as err:
+        read_series(tmp_path)
+    msg = str(err.value)
+    for text in ("6.0000 mm between 106.0000 and 112.0000 mm", "1.1000 mm between 112.0000 and 113.1000 mm",
+                 "7.0000 mm between 118.0000 and 125.0000 mm", "expected 3.0000 mm", "resample_uneven_slices"):
+        assert text in msg, (text, msg)
+
+
+def test_uneven_gaps_resampled_on_request(tmp_path, caplog):
+    originals = _uneven_stack(tmp_path)
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+        image, geometry = read_series(tmp_path, resample_uneven=True)
+    assert "resampled 9 unevenly spaced slices onto 10 slices 3.0000 mm apart" in caplog.text
+    grid = 100.0 + 3.0 * np.arange(10)  # median gap 3 mm, 27 mm extent -> 9 steps
+    assert image.GetSize()[2] == 10 and image.GetSpacing()[2] == pytest.approx(3.0)
+    assert geometry["resampled_uneven_slices"] is True
+    assert geometry["source_slice_positions"] == pytest.approx(100.0 + np.array(POSITIONS))
+    np.testing.assert_allclose(geometry["slice_positions"], grid, atol=1e-9)
+    volume = sitk.GetArrayFromImage(image)
+    src_z = np.array(sorted(originals))
+    src = np.stack([originals[z] for z in src_z])
+    for k, z in enumerate(grid):
+        # a voxel's physical z is the grid slice's position (the image's own transform)
+        for idx in [(0, 0, k), (37, 81, k)]:
+            assert image.TransformIndexToPhysicalPoint(idx)[2] == pytest.approx(z, abs=1e-6)
+        if np.any(np.isclose(src_z, z)):  # an original slice: unchanged
+            np.testing.assert_array_equal(volume[k], originals[float(src_z[np.isclose(src_z, z)][0])])
+        else:  # linear between the neighbouring originals (independent np.interp per pixel)
+            want = np.apply_along_axis(lambda col: np.interp(z, src_z, col), 0, src.astype(float))
+            np.testing.assert_array_equal(volume[k], np.rint(want).astype(volume.dtype))
+    assert {k for k, z in enumerate(grid) if not np.any(np.isclose(src_z, z))} == {3, 7, 8}
+
+
+def test_missing_slice_resampled_restores_grid(tmp_path, lumbar):
+    copy_slices(tmp_path)
+    (tmp_path / "IM0050.dcm").unlink()
+    image, geometry = read_series(tmp_path, resample_uneven=True)
+    ref = sitk.GetArrayFromImage(lumbar[0])
+    got = sitk.GetArrayFromImage(image)
+    assert got.shape == ref.shape and image.GetPixelID() == lumbar[0].GetPixelID()
+    assert image.GetOrigin() == pytest.approx(lumbar[0].GetOrigin()) and image.GetSpacing() == pytest.approx((3, 3, 3))
+    np.testing.assert_allclose(geometry["slice_positions"], lumbar[1]["slice_positions"], atol=1e-9)
+    keep = np.arange(112) != 49
+    np.testing.assert_array_equal(got[keep], ref[keep])
+    np.testing.assert_array_equal(got[49], np.rint((ref[48].astype(float) + ref[50]) / 2).astype(ref.dtype))
+    assert geometry["source_slice_count"] == 111 and geometry["slice_count"] == 112
+
+
+def test_resampling_is_opt_in_in_the_config_schema():
+    from snakemake.utils import validate
+
+    config = {}
+    validate(config, schema=str(REPO / "workflow" / "schemas" / "config.schema.yaml"))
+    assert config["ingest"] == {"resample_uneven_slices": False}
+    import yaml
+
+    assert yaml.safe_load((REPO / "config" / "config.yaml").read_text())["ingest"]["resample_uneven_slices"] is False
+
+
+# --- localisers, non-CT objects, pixel data, matrix ----------------------------------------
+
+
+def test_localisers_are_skipped_with_a_warning(tmp_path, caplog):
+    folder = copy_slices(tmp_path / "s", NAMES5)
+    want = read_series(folder)
+    shutil.copy(LUMBAR_DICOM / "IM0060.dcm", folder / "scout_same_series")
+    edit(folder / "scout_same_series", ImageType=["ORIGINAL", "PRIMARY", "LOCALIZER"],
+         ImageOrientationPatient=[0, 1, 0, 0, 0, -1], ImagePositionPatient=[0, -300, 400])
+    shutil.copy(LUMBAR_DICOM / "IM0061.dcm", folder / "scout_own_series")
+    edit(folder / "scout_own_series", ImageType=["ORIGINAL", "PRIMARY", "LOCALIZER"], SeriesInstanceUID="1.2.3.4",
+         ImageOrientationPatient=[1, 0, 0, 0, 0, -1], ImagePositionPatient=[-200, 0, 400])
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+        image, geometry = read_series(folder)
+    assert "scout_same_series: skipped, localiser" in caplog.text and "scout_own_series: skipped" in caplog.text
+    assert geometry == want[1]
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(image), sitk.GetArrayFromImage(want[0]))
+    # the same image *not* flagged as a localiser is refused (cannot tell it from a broken series)
+    edit(folder / "scout_same_series", ImageType=["ORIGINAL", "PRIMARY", "AXIAL"])
+    with pytest.raises(DicomError, match="scout_same_series: ImageOrientationPatient"):
+        read_series(folder)
+
+
+@pytest.mark.parametrize("case,attrs,pattern", [
+    ("CR", {"Modality": "CR", "SOPClassUID": "1.2.840.10008.5.1.4.1.1.1"}, "Modality is 'CR', expected 'CT'"),
+    ("SC", {"Modality": "OT", "SOPClassUID": "1.2.840.10008.5.1.4.1.1.7"}, "Modality is 'OT'"),
+    ("SC-CT", {"SOPClassUID": "1.2.840.10008.5.1.4.1.1.7"},
+     r"SOP class 1.2.840.10008.5.1.4.1.1.7 \(Secondary Capture Image Storage\), expected"),
+])
+def test_not_ct_refused(tmp_path, case, attrs, pattern):
+    folder = copy_slices(tmp_path, NAMES5)
+    ds = pydicom.dcmread(folder / "IM0003.dcm")
+    for name, value in attrs.items():
+        setattr(ds, name, value)
+    ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID
+    ds.save_as(folder / "IM0003.dcm")
+    with pytest.raises(DicomError, match=pattern) as err:
+        read_series(folder)
+    assert "IM0003.dcm" in str(err.value)
+
+
+def test_pixel_data_missing_refused(tmp_path):
+    folder = copy_slices(tmp_path, NAMES5)
+    ds = pydicom.dcmread(folder / "IM0004.dcm")
+    del ds.PixelData  # Rows/Columns kept: an image whose pixels are gone
+    ds.save_as(folder / "IM0004.dcm")
+    with pytest.raises(DicomError, match="IM0004.dcm: cannot decode pixel data .*no Pixel Data"):
+        read_series(folder)
+
+
+def test_different_matrix_refused(tmp_path):
+    folder = copy_slices(tmp_path, NAMES5)
+    ds = pydicom.dcmread(folder / "IM0002.dcm")
+    small = ds.pixel_array[:64, :96].copy()
+    ds.Rows, ds.Columns, ds.PixelData = 64, 96, small.tobytes()
+    ds.save_as(folder / "IM0002.dcm")
+    with pytest.raises(DicomError, match=r"IM0002.dcm: Rows x Columns 64x96, expected 101x122"):
+        read_series(folder)
+
+
+def test_corrupt_jpeg2000_slice_refused(tmp_path):
+    folder = copy_slices(tmp_path, src=THORACIC_DICOM)
+    victim = sorted(folder.iterdir())[7]
+    raw = victim.read_bytes()
+    victim.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(DicomError, match=f"{victim.name}: cannot decode pixel data"):
+        read_series(folder)
+
+
+# --- through the workflow (small sheets; ingest / roi / segment only) -----------------------
+
+
+def _sheet(path, rows, header="level\tdicom\tseries_uid\tlabel_map\tlabel\tcrop_mm"):
+    path.write_text(header + "\n" + "".join("\t".join(r) + "\n" for r in rows))
+
+
+def _no_job_ran(wd, res):
+    assert res.returncode != 0
+    assert not (wd / "results").exists()
+    assert "Job stats" not in res.stdout + res.stderr and "rule ingest" not in res.stdout + res.stderr
+
+
+@pytest.mark.slow
+def test_subject_sheet_problems_listed_before_any_job(tmp_path):
+    wd = make_workdir(tmp_path)
+    _sheet(wd / "config" / "subjects.tsv", [
+        ("good", "L3", "data/subjects/scoliosis_demo/L3.csv"),
+        ("alice", "L9", "data/subjects/scoliosis_demo/L1.csv"),             # unknown level
+        ("bad id", "L2", "data/subjects/scoliosis_demo/L2.csv"),            # space in id
+        ("carol", "L4", "data/subjects/carol/L4.csv"),                      # missing file
+    ], header="subject\tlevel\tcontrol_points")
+    res = snakemake(wd, "-n", check=False)
+    _no_job_ran(wd, res)
+    out = res.stdout + res.stderr
+    assert out.count("sheet config/subjects.tsv has 3 problem(s)") == 1, out[-3000:]
+    assert "row 3 (alice), column 'level': unknown level 'L9'" in out
+    assert "row 4, column 'subject': 'bad id' does not match" in out
+    assert "row 5 (L4), column 'control_points': file 'data/subjects/carol/L4.csv' not found" in out
+
+
+@pytest.mark.slow
+def test_vertebra_sheet_problems_listed_before_any_job(tmp_path):
+    wd = make_workdir(tmp_path)
+    _sheet(wd / "config" / "vertebrae.tsv", [
+        ("L 3", "data/ct/lumbar_ct_dicom", "", "data/ct/lumbar_ct_labels.nii.gz", "29", ""),  # space in id
+        ("L4", "data/ct/nowhere", "", "data/ct/lumbar_ct_labels.nii.gz", "28", ""),         # missing folder
+        ("L5", "data/ct/lumbar_ct_dicom", "1.2.x", "data/ct/lumbar_ct_labels.nii.gz", "27", ""),  # bad UID
+    ])
+    (wd / "config" / "subjects.tsv").write_text("subject\tlevel\tcontrol_points\n")
+    res = snakemake(wd, "-n", check=False)
+    _no_job_ran(wd, res)
+    out = res.stdout + res.stderr
+    assert "sheet config/vertebrae.tsv has 3 problem(s)" in out, out[-3000:]
+    assert "row 2 (level='L 3'), column 'level': 'L 3' does not match" in out
+    assert "row 3 (L4), column 'dicom': folder 'data/ct/nowhere' not found" in out
+    assert "row 4 (level='L5'), column 'series_uid'" in out
+
+
+@pytest.fixture(scope="module")
+def bad_level_run(tmp_path_factory):
+    """One --keep-going run: L3 names its series in a two-series folder, L2 does not,
+    L1 is a crop box in air. Only ingest..marching_cubes targets of these levels."""
+    wd = make_workdir(tmp_path_factory.mktemp("hostile"))
+    copy_slices(wd / "mixed", src=LUMBAR_DICOM)
+    copy_slices(wd / "mixed", src=THORACIC_DICOM)
+    # air in front of the patient table: the lumbar scan's first 8 x 8 voxels, 10 slices
+    air = "-184,-160,-310,-286,196,223"
+    _sheet(wd / "config" / "vertebrae.tsv", [
+        ("L3", "mixed", LUMBAR_UID, "data/ct/lumbar_ct_labels.nii.gz", "29", ""),
+        ("L2", "mixed", "", "data/ct/lumbar_ct_labels.nii.gz", "30", ""),
+        ("L1", "data/ct/lumbar_ct_dicom", "", "", "", air),
+    ])
+    (wd / "config" / "subjects.tsv").write_text("subject\tlevel\tcontrol_points\n")
+    res = snakemake(wd, "--keep-going", "results/standard/L3/geometry.json", "results/standard/L2/geometry.json",
+                    "results/standard/L1/mc.ply", check=False)
+    return wd, res
+
+
+@pytest.mark.slow
+def test_two_series_through_the_sheet(bad_level_run):
+    wd, res = bad_level_run
+    assert res.returncode != 0
+    geometry = pd.read_json(wd / "results/standard/L3/geometry.json", typ="series")
+    assert geometry["slice_count"] == 112 and geometry["series_instance_uid"] == LUMBAR_UID
+    log = (wd / "results/logs/ingest/L2.log").read_text()
+    assert "DicomError: mixed: 2 series found, pass series_uid (the vertebrae sheet's series_uid column) to choose one" in log
+    assert f"SeriesInstanceUID={LUMBAR_UID!r}" in log and "SeriesInstanceUID=''" in log
+    assert not (wd / "results/standard/L2/volume.nii.gz").exists()
+    assert not (wd / "results/standard/L2/geometry.json").exists()
+
+
+@pytest.mark.slow
+def test_crop_box_in_air_stops_with_segmentation_error(bad_level_run):
+    wd, res = bad_level_run
+    log = (wd / "results/logs/segment/L1.log").read_text()
+    assert "ERROR" in log and "SegmentationError: threshold found no bone in region x -18" in log, log
+    assert "(air only)" in log
+    for name in ("mask.nii.gz", "segmentation.tsv", "mc.ply"):
+        assert not (wd / "results/standard/L1" / name).exists(), name
+    assert not (wd / "results/logs/marching_cubes/L1.log").exists()  # never started
+
+
+@pytest.mark.slow
+def test_failed_items_table(bad_level_run):
+    from vertebraflow.failures import summarise_failures
+
+    wd, _ = bad_level_run
+    table = summarise_failures(wd / "results/logs", wd / "results/failed.tsv")
+    back = pd.read_csv(wd / "results/failed.tsv", sep="\t")
+    assert list(back.columns) == ["rule", "item", "reason", "log"]
+    assert sorted(zip(back["rule"], back["item"])) == [("ingest", "L2"), ("segment", "L1")]
+    reasons = dict(zip(back["item"], back["reason"]))
+    assert reasons["L2"].startswith("DicomError: mixed: 2 series found") and LUMBAR_UID in reasons["L2"]
+    assert reasons["L1"].startswith("SegmentationError: threshold found no bone")
+    assert len(table) == 2
