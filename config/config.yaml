@@ -21,9 +21,9 @@ marching_cubes:
   passband: 0.02
 
 cdt:
-  poisson_depth: 9
+  poisson_depth: 7
   edge_length_mm: 1.0
-  quality: 1.2           # TetGen radius-edge bound
+  quality: 1.5           # TetGen radius-edge bound
 
 decimate:
   target_vertices: 500

@@ -323,3 +323,21 @@ def test_tetrahedralize_box_preserves_volume():
     bv, bf = cdt.boundary_surface(nodes, tets)
     assert mesh.is_closed_manifold(bv, bf)
     assert mesh.signed_volume(bv, bf) == pytest.approx(240.0, rel=1e-9)
+
+
+def test_auto_poisson_depth_follows_voxel_size():
+    # finest cell 1.1 * extent / 2**depth must not exceed the voxel size
+    pts = np.array([[0.0, 0.0, 0.0], [93.0, 40.0, 20.0]])
+    assert cdt.auto_poisson_depth(pts, 1.0) == 7   # 102.3 / 128 = 0.80 mm
+    assert cdt.auto_poisson_depth(pts, 0.5) == 8   # 0.40 mm
+    assert cdt.auto_poisson_depth(pts * 1.2, 1.0) == 7  # 122.8 mm: still < 128 cells of 1 mm
+    assert cdt.auto_poisson_depth(pts * 1.3, 1.0) == 8  # 133.0 mm
+    assert cdt.auto_poisson_depth(pts, 0.75) == 8       # 136.4 cells
+
+
+def test_build_cdt_records_auto_depth(cyl, l3_fine):
+    m, _, r = cyl
+    assert r["stats"]["poisson_depth"] == cdt.auto_poisson_depth(r["points"], max(m.GetSpacing()))
+    assert l3_fine[1]["stats"]["poisson_depth"] == 8  # 0.5 mm mask of a ~95 mm vertebra
+    # at the automatic depth the short remesh is used; a finer depth gets the long one
+    assert r["stats"]["remesh_iterations"] == 3 == l3_fine[1]["stats"]["remesh_iterations"]

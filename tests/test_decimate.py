@@ -89,7 +89,7 @@ def test_l3_fine_to_500(l3_fine):
     err = dec.decimation_error((v, f), (vd, fd))
     assert err["max"] < 4.0 and err["mean"] < 0.5, err
     assert mesh.signed_volume(vd, fd) == pytest.approx(mesh.signed_volume(v, f), rel=0.03)
-    assert info["attempt"] == "quadric" and info["target_faces"] == 1000
+    assert info["attempt"] == "vtk pre-decimation + quadric" and info["target_faces"] == 1000
     print(f"\nL3 0.5 mm {len(f)} faces -> {len(vd)} vertices / {len(fd)} faces in {seconds:.2f} s; "
           f"Hausdorff max {err['max']:.2f} mm, mean {err['mean']:.3f} mm")
 
@@ -155,3 +155,34 @@ def test_decimation_error_measures_distance(l3_coarse):
     assert dec.decimation_error((v, f), (v, f))["max"] < 1e-6
     shifted = dec.decimation_error((v, f), (v + [0.0, 0.0, 1.0], f))
     assert 0.3 < shifted["mean"] <= 1.0 + 1e-6 and shifted["max"] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_l3_fine_falls_back_when_pre_decimation_breaks(monkeypatch, l3_fine):
+    """A VTK pre-decimation that opens the surface or raises must not leak into the result."""
+    v, f = l3_fine
+    real = dec._pre_decimate
+
+    def opened(*args):
+        pv, pf = real(*args)
+        return pv, pf[1:]  # a hole: the final checks must reject this attempt
+
+    monkeypatch.setattr(dec, "_pre_decimate", opened)
+    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    assert info["failed_attempts"][0]["attempt"] == "vtk pre-decimation + quadric"
+    assert info["attempt"] == "quadric"
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+    def broken(*args):
+        raise RuntimeError("vtk failed")
+
+    monkeypatch.setattr(dec, "_pre_decimate", broken)
+    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    assert info["attempt"] == "quadric" and "vtk failed" in info["failed_attempts"][0]["problems"][0]
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+
+def test_pre_decimation_can_be_disabled(l3_fine):
+    v, f = l3_fine
+    vd, fd, info = dec.decimate(v, f, 500, pre_decimate=False, return_info=True)
+    assert info["attempt"] == "quadric" and not info["failed_attempts"]
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)

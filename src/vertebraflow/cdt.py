@@ -28,7 +28,8 @@ from .mesh import is_closed_manifold, orient_outward, signed_volume
 
 # Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
 # ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the
-# per-tet-minimum dihedral's 1st percentile at ~16 deg, and it keeps the surface as a
+# per-tet-minimum dihedral's 1st percentile at ~16 deg (the default ``pq1.5/10o/150``:
+# ~25% fewer tets, ~14 deg), and it keeps the surface as a
 # PLC, so tet volume equals the surface's enclosed volume to round-off (checked in
 # the tests). pytetwild took 37-52 s, moves the boundary within its envelope and is
 # not in the pinned environment. TetGen's known weakness -- ``pq1.2`` on a raw
@@ -183,9 +184,9 @@ def _compact(vertices, faces):
     return np.asarray(vertices)[used], inv.reshape(-1, 3).astype(np.int64)
 
 
-def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.0, max_surface_dist_mm=0.25,
-                             remesh_iterations=10, feature_deg=60.0, point_weight=10.0,
-                             samples_per_node=1.0, threads=1, timings=None):
+def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.0, max_surface_dist_mm=0.25,
+                             remesh_iterations=3, feature_deg=60.0, point_weight=10.0,
+                             samples_per_node=1.0, poisson_iters=4, threads=1, timings=None):
     """Closed, manifold, outward triangle surface on an oriented point cloud.
 
     Parameters
@@ -194,9 +195,12 @@ def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.
         Oriented cloud from :func:`contour_point_cloud` (mm, unit outward normals).
     poisson_depth : int
         Screened-Poisson octree depth; the finest cell is ~1.1 * bbox / 2**depth, i.e.
-        ~0.45 mm for a 100 mm lumbar vertebra at 8. Measured on L3 (0.5 mm mask):
-        depth 7 misses process tips by 2.4 mm, 8 and 9 agree to 0.35 mm with the
-        cloud, and 9 only costs time.
+        ~0.85 mm for a 100 mm lumbar vertebra at 7. On the six real 1 mm masks
+        (L1-L5, T12; benchmarks/bench_cdt.py) depth 7 keeps the CDT boundary within
+        ~0.4-0.9 mm (symmetric Hausdorff) of the marching-cubes surface, like depth 9
+        (0.58-0.90 mm), while Poisson takes ~2 s instead of ~7-8 s (depth 8 is no
+        faster than 9 and outputs 4x the triangles, 260k on L3, which also makes the
+        remesh 4x slower). Consider 8 for grids much finer than 1 mm.
     edge_length_mm : float
         Target edge length of the isotropic remesh. The remesh turns the Poisson output's
         irregular triangles into near-equilateral ones (a Delaunay-like surface),
@@ -207,7 +211,9 @@ def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.
         The remesh may not move the surface further than this from the Poisson
         surface (MeshLab's check; without it thin processes shrink by ~1 mm).
     remesh_iterations : int
-        Isotropic remeshing iterations.
+        Isotropic remeshing iterations. 3 (was 10) on the depth-7 Poisson surface: the
+        same boundary error and TetGen tet quality at about a third of the remesh
+        time; 1-2 leave worse triangles, which TetGen then spends longer refining.
     feature_deg : float
         Crease angle the remesh preserves. The Poisson surface has no true creases;
         MeshLab's default 30 deg froze a few slivers (min angle 0.5 deg), 60 deg
@@ -219,9 +225,14 @@ def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.
     samples_per_node : float
         Minimum samples per octree node (lower lets the octree refine on sparse
         thin features).
+    poisson_iters : int
+        Gauss-Seidel relaxations per octree level of the Poisson solver. 4 instead of
+        MeshLab's 8 saved ~0.3-0.5 s at depth 7 on the six 1 mm masks with the same
+        boundary error (within 0.04 mm; worst level L2 0.88 mm vs 0.84 mm).
     threads : int
         OpenMP threads for Poisson. One is the default because two threads on a
-        shared 2-core machine spun for 4-40 s instead of a steady ~6 s.
+        shared 2-core machine spun for 4-40 s instead of a steady ~6 s (depth 9), and
+        at depth 7 used 14-23 s of CPU instead of 2 s.
     timings : dict or None
         If given, filled with ``seconds_poisson`` and ``seconds_remesh``.
 
@@ -237,7 +248,7 @@ def surface_from_point_cloud(points, normals, poisson_depth=8, edge_length_mm=1.
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, dtype=np.float64),
                                v_normals_matrix=np.asarray(normals, dtype=np.float64)))
     ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), pointweight=float(point_weight),
-                                                         samplespernode=float(samples_per_node),
+                                                         samplespernode=float(samples_per_node), iters=int(poisson_iters),
                                                          preclean=True, threads=int(threads))
     m = ms.current_mesh()
     v, f = _compact(m.vertex_matrix(), _largest_component(m.face_matrix()))
@@ -309,7 +320,7 @@ def orient_tets(nodes, tets):
     return tets, int(neg.sum()), int((det == 0).sum())
 
 
-def tetrahedralize(vertices, faces, quality=1.2, min_dihedral=15.0, opt_max_dihedral=150.0,
+def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=10.0, opt_max_dihedral=150.0,
                    max_volume=None, preserve_boundary=False):
     """TetGen constrained quality Delaunay tetrahedralization of a closed surface.
 
@@ -320,7 +331,10 @@ def tetrahedralize(vertices, faces, quality=1.2, min_dihedral=15.0, opt_max_dihe
         (remeshed): TetGen's refinement fails on raw marching-cubes slivers.
     quality : float or None
         Radius-edge ratio bound (``q``). None disables refinement (``p`` only: fast,
-        but slivers with ~0 deg dihedral angles).
+        but slivers with ~0 deg dihedral angles). 1.5 (with ``min_dihedral`` 10) on
+        the real 1 mm masks: ~25% fewer tets and less TetGen time than ``q1.2/15``,
+        1st-percentile per-tet minimum dihedral ~13.5-14 deg instead of ~16
+        (``q2`` without a dihedral bound: half the tets but ~10.4 deg).
     min_dihedral : float
         Minimum dihedral target (degrees, the second value of ``q``).
     opt_max_dihedral : float or None
@@ -427,8 +441,15 @@ def boundary_faces(tets):
     """
     t = np.asarray(tets, dtype=np.int64)
     faces = t[:, _TET_FACES].reshape(-1, 3)
+    if len(faces) == 0:
+        return faces
     key = np.sort(faces, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    n = int(key.max()) + 1
+    if n ** 3 < 2 ** 63:  # one int64 per face: 1-D sorting is several times faster than rows
+        key = (key[:, 0] * n + key[:, 1]) * n + key[:, 2]
+        _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    else:
+        _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     return faces[counts[inv.ravel()] == 1]
 
 
@@ -438,16 +459,35 @@ def boundary_surface(nodes, tets):
 
 
 # ------------------------------------------------------------------ 6. pipeline
-def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5, poisson_depth=8,
-              point_weight=10.0, samples_per_node=1.0, edge_length_mm=1.0, max_surface_dist_mm=0.25,
-              remesh_iterations=10, feature_deg=60.0, threads=1, quality=1.2, min_dihedral=15.0,
-              opt_max_dihedral=150.0, max_volume=None, preserve_boundary=False) -> dict:
+def auto_poisson_depth(points, voxel_mm, scale=1.1):
+    """Smallest screened-Poisson depth whose finest cell is no larger than ``voxel_mm``.
+
+    MeshLab's octree spans ``scale`` times the cloud's largest extent, so the finest
+    cell is ``scale * extent / 2**depth``. On 1 mm masks this gives 7 for every level
+    measured (L1-L5, T12: extents 84-101 mm, cells 0.72-0.87 mm), on the 0.5 mm L3
+    mask of the tests 8 (depth 7 there missed a thin process by 2.2 mm).
+    """
+    extent = float(np.ptp(np.asarray(points, dtype=np.float64), axis=0).max())
+    return int(max(4, np.ceil(np.log2(scale * extent / float(voxel_mm)) - 1e-9)))
+
+
+def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5, poisson_depth=None,
+              point_weight=10.0, samples_per_node=1.0, poisson_iters=4, edge_length_mm=1.0,
+              max_surface_dist_mm=0.25, remesh_iterations=None, feature_deg=60.0, threads=1, quality=1.5,
+              min_dihedral=10.0, opt_max_dihedral=150.0, max_volume=None, preserve_boundary=False) -> dict:
     """Mask -> contour cloud -> surface -> constrained Delaunay tets, with timings.
 
     Parameters are those of :func:`contour_point_cloud`,
-    :func:`surface_from_point_cloud` and :func:`tetrahedralize`; the defaults are
-    the ones measured on L3 (0.5-1 mm masks) to give < 0.5 mm Hausdorff to the
-    voxel surface, ~30k boundary faces and no tet below ~4 deg dihedral.
+    :func:`surface_from_point_cloud` and :func:`tetrahedralize`, except that
+    ``poisson_depth=None`` picks :func:`auto_poisson_depth` for the mask's largest
+    voxel spacing (7 for a lumbar vertebra on a 1 mm grid), and
+    ``remesh_iterations=None`` is 3 when the depth is at most that automatic depth and
+    10 (the previous default) for a finer Poisson surface: its many more, smaller
+    triangles need the longer remesh -- depth 9 with 3 iterations left T12's boundary
+    1.52 mm from the marching-cubes surface; the defaults are
+    the ones measured on the six real 1 mm masks (benchmarks/bench_cdt.py) to give
+    < 1 mm Hausdorff to the marching-cubes surface, ~35k boundary faces, no inverted
+    tet and a 1st-percentile per-tet minimum dihedral above 13 deg.
 
     Returns a dict with ``points``/``normals`` (cloud), ``plc_vertices``/``plc_faces``
     (the remeshed surface given to TetGen), ``nodes``/``tets``,
@@ -459,10 +499,15 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     points, normals = contour_point_cloud(mask_image, normal_sigma_mm=normal_sigma_mm, subdivide=subdivide,
                                           point_spacing_mm=point_spacing_mm)
     t1 = time.perf_counter()
+    auto_depth = auto_poisson_depth(points, max(mask_image.GetSpacing()))
+    if poisson_depth is None:
+        poisson_depth = auto_depth
+    if remesh_iterations is None:
+        remesh_iterations = 3 if poisson_depth <= auto_depth else 10
     sub_t = {}
     sv, sf = surface_from_point_cloud(points, normals, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm,
                                       max_surface_dist_mm=max_surface_dist_mm, point_weight=point_weight,
-                                      samples_per_node=samples_per_node,
+                                      samples_per_node=samples_per_node, poisson_iters=poisson_iters,
                                       remesh_iterations=remesh_iterations, feature_deg=feature_deg,
                                       threads=threads, timings=sub_t)
     t2 = time.perf_counter()
@@ -475,6 +520,8 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     t4 = time.perf_counter()
     stats = {
         "points": int(len(points)),
+        "poisson_depth": int(poisson_depth),
+        "remesh_iterations": int(remesh_iterations),
         "plc_faces": int(len(sf)),
         "plc_vertices": int(len(sv)),
         "faces": int(len(bf)),

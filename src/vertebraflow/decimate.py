@@ -7,6 +7,16 @@ mesh has ``E = 3F/2`` and ``V - E + F = chi``, so ``F = 2 (V - chi)``; for one c
 of genus g, ``chi = 2 - 2g`` and ``F = 2V + 4(g - 1)``.  The result is checked with
 ``mesh.topology`` and the decimation retried with safer settings if it is not a closed,
 manifold, consistently oriented surface of the input's genus and component count.
+
+Large inputs (the 0.5 mm marching-cubes surfaces, ~150k faces) are first reduced to
+~10k faces by VTK's topology-preserving ``vtkDecimatePro``, then MeshLab's quadric
+collapse goes to the target: on the 150k-face L3 surface this took ~1.4 s of CPU
+instead of ~3.5 s for MeshLab alone (same loaded machine; ~2.6 s quiet), with the
+same Hausdorff error (1.35 vs 1.38 mm max, 0.16 vs 0.15 mm mean;
+benchmarks/bench_decimate.py). VTK's ``vtkQuadricDecimation`` as the first stage was
+slower (~2.1 s in all) and vertex clustering (``vtkQuadricClustering``, MeshLab's
+clustering) is fast but leaves hundreds of non-manifold edges and changes the genus.
+If the two-stage result fails the checks, the MeshLab-only settings follow.
 """
 from __future__ import annotations
 
@@ -67,24 +77,44 @@ def _problems(vertices, faces, want) -> list[str]:
     return bad
 
 
-# Settings tried in turn; later ones trade a little accuracy for robustness.
+# Settings tried in turn; later ones trade a little accuracy for robustness. ``pre``:
+# VTK pre-decimation first (only for inputs well above PRE_DECIMATION_FACES).
+PRE_DECIMATION_FACES = 10_000
 _ATTEMPTS = (
+    {"name": "vtk pre-decimation + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True, "pre": True},
     {"name": "quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True},
     {"name": "two-stage quadric", "stages": 2, "qualitythr": 0.3, "planarquadric": True},
     {"name": "two-stage quadric, quality 0.5, no planar", "stages": 2, "qualitythr": 0.5, "planarquadric": False},
 )
 
 
+def _pre_decimate(vertices, faces, target_faces):
+    """VTK ``vtkDecimatePro`` with topology preservation (no splitting, no boundary deletion)."""
+    from vtkmodules.vtkFiltersCore import vtkDecimatePro
+
+    pro = vtkDecimatePro()
+    pro.SetInputData(_mesh.to_polydata(vertices, faces))
+    pro.SetTargetReduction(1.0 - float(target_faces) / len(faces))
+    pro.PreserveTopologyOn()
+    pro.SplittingOff()
+    pro.BoundaryVertexDeletionOff()
+    pro.Update()
+    return _mesh.from_polydata(pro.GetOutput())
+
+
 def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
              preserve_normal: bool = True, optimal_placement: bool = True,
-             planar_weight: float = 0.001, return_info: bool = False):
+             planar_weight: float = 0.001, pre_decimate: bool = True, return_info: bool = False):
     """Quadric-edge-collapse a closed manifold surface to about ``target_vertices`` vertices.
 
     The input is cleaned first (duplicate vertices/faces, null faces, unreferenced
     vertices); the face target is ``F = 2 (target_vertices - chi)``.  The output is
     checked to be watertight, edge/vertex-manifold, consistently and outward oriented,
     with the input's genus and number of components; otherwise the next of a few
-    safer settings is tried, and ``RuntimeError`` raised if none passes.
+    safer settings is tried, and ``RuntimeError`` raised if none passes. Inputs with
+    at least ``2 * max(PRE_DECIMATION_FACES, 10 * target faces)`` faces are first
+    pre-decimated by VTK (see the module docstring) unless ``pre_decimate`` is False;
+    the MeshLab-only settings are the fallback.
 
     Returns ``(vertices, faces)`` (float64 mm, int64, counter-clockwise from outside),
     plus an ``info`` dict (target faces, attempt used, seconds, input topology) if
@@ -111,8 +141,18 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
         info.update(attempt="none (already at or below target)", seconds=time.perf_counter() - t0)
         return (v_out, f_out, info) if return_info else (v_out, f_out)
 
+    pre_faces = max(PRE_DECIMATION_FACES, 10 * target_faces)
     for attempt in _ATTEMPTS:
-        ms_try = _meshset(v_in, f_in)
+        if attempt.get("pre"):
+            if not pre_decimate or len(f_in) < 2 * pre_faces:
+                continue  # small input: MeshLab alone is fast enough
+            try:
+                ms_try = _meshset(*_pre_decimate(v_in, f_in, pre_faces))
+            except Exception as exc:  # noqa: BLE001 - any VTK failure: fall back to MeshLab alone
+                info["failed_attempts"].append({"attempt": attempt["name"], "problems": [repr(exc)]})
+                continue
+        else:
+            ms_try = _meshset(v_in, f_in)
         stage_targets = [target_faces]
         if attempt["stages"] == 2:
             stage_targets = [max(target_faces, min(len(f_in) // 2, 8 * target_faces)), target_faces]
