@@ -1,0 +1,53 @@
+# Cluster runs through Slurm (snakemake-executor-plugin-slurm):
+#   .venv/bin/snakemake --workflow-profile profiles/slurm
+# Rules declare threads, mem_mb and runtime (minutes); those are sent to sbatch as
+# --cpus-per-task, --mem and -t. Change them in `set-resources` below, not with
+# --default-resources on the command line (that replaces the whole block below).
+executor: slurm
+jobs: 10                     # at most this many Slurm jobs queued or running at once
+cores: 1                     # with `jobs`: the CPUs of one grouped job (see groups below)
+latency-wait: 30             # seconds to wait for outputs on a shared file system
+rerun-incomplete: true
+show-failed-logs: true
+printshellcmds: true
+
+default-resources:
+  slurm_partition: debug     # this CI cluster's partition; set yours
+  mem_mb: 1000
+  runtime: 10
+
+# Per-rule changes, merged over the rules' own resources. marching_cubes runs 2 threads:
+# with `cores: 1` below Snakemake would ask Slurm for 1 CPU, so ask for 2 explicitly.
+set-resources:
+  marching_cubes:
+    cpus_per_task: 2
+
+# Job status without slurmdbd: squeue (slurm.conf MinJobAge must be >= 3 x the first
+# delay below), first status check 1 s after submission instead of 40 s.
+slurm-status-command: squeue
+slurm-init-seconds-before-status-checks: 1
+slurm-no-account: true       # the CI cluster has no accounts; remove on a cluster that needs -A
+slurm-keep-successful-logs: true
+
+# Group small steps so a cohort does not cost one sbatch (and a status poll) per step.
+# The plugin runs a group's jobs one after another, so a group asks for its largest
+# member's CPUs, memory and the sum of their runtimes only if `cores` (above) is 1;
+# marching_cubes (2 threads) therefore stays its own Slurm job. Per level: `standard`
+# (ingest, roi, segment), marching_cubes, `surface` (cdt, decimate, landmarks,
+# comparison, picture). Per subject: its personalised vertebrae and spine. The two
+# cohort tables: one job.
+groups:
+  ingest: standard
+  roi: standard
+  segment: standard
+  cdt: surface
+  decimate: surface
+  landmarks: surface
+  compare_meshes: surface
+  render_standard: surface
+  personalise: subject
+  stack: subject
+  tables: tables
+  deformation_table: tables
+group-components:
+  tables: 2

@@ -1,0 +1,226 @@
+"""The bundled example through a real single-node Slurm cluster (profiles/slurm).
+
+Brings up munged + slurmctld + slurmd on 127.0.0.1 (tests/slurm/cluster.py), runs the
+whole workflow with ``--workflow-profile profiles/slurm`` in a fresh working directory,
+and checks that every job went through Slurm and that the results equal a local run's.
+Skipped, with the reason, where Slurm is not installed or we are not root (CI installs it:
+.ci/run). Set VERTEBRAFLOW_SLURM_DIR to choose where the cluster keeps its state and logs.
+"""
+from __future__ import annotations
+
+import filecmp
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import REPO, make_workdir
+from vertebraflow import io
+
+sys.path.insert(0, str(REPO / "tests" / "slurm"))
+import cluster  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+SLURM_RUN_TIMEOUT = 1500  # s; the whole example takes ~3 min on a quiet 2-core node, 5-8 min loaded
+
+
+def _skip_reason() -> str | None:
+    missing = cluster.missing_commands()
+    if missing:
+        return (f"Slurm is not installed ({', '.join(missing)} missing); "
+                "as root: python tests/slurm/cluster.py install (CI does this in .ci/run)")
+    if os.geteuid() != 0:
+        return "the test Slurm cluster needs root (it writes /etc/slurm/slurm.conf and starts slurmctld/slurmd)"
+    if cluster.ETC_CONF.exists() and not cluster.ETC_CONF.is_symlink():
+        return f"{cluster.ETC_CONF} is a real file: this machine has its own Slurm; not replacing it"
+    return None
+
+
+@pytest.fixture(scope="module")
+def slurm_cluster(tmp_path_factory):
+    why = _skip_reason()
+    if why:
+        pytest.skip(why)
+    state = Path(os.environ.get("VERTEBRAFLOW_SLURM_DIR") or tmp_path_factory.mktemp("slurm"))
+    t = time.monotonic()
+    try:
+        cluster.up(state)
+    except Exception:
+        cluster.down(state)
+        raise
+    print(f"\nSlurm up in {time.monotonic() - t:.1f} s (state in {state})")
+    yield state
+    cluster.down(state)
+
+
+@pytest.fixture(scope="module")
+def slurm_run(slurm_cluster, tmp_path_factory):
+    wd = make_workdir(tmp_path_factory.mktemp("slurm_run"))
+    snakemake = Path(sys.executable).with_name("snakemake")
+    # SIGINT makes Snakemake scancel its jobs (SIGTERM waits for them); KILL 60 s later
+    cmd = ["timeout", "-s", "INT", "-k", "60", str(SLURM_RUN_TIMEOUT),
+           str(snakemake), "-s", str(REPO / "Snakefile"), "--directory", str(wd),
+           "--workflow-profile", str(REPO / "profiles" / "slurm")]
+    t = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=wd)
+    took = time.monotonic() - t
+    (wd / "snakemake.log").write_text(res.stdout + res.stderr)
+    if res.returncode != 0:
+        ctld = (slurm_cluster / "slurmctld.log")
+        raise AssertionError(
+            f"Slurm run failed (exit {res.returncode}, {took:.0f} s; 124 = timed out):\n"
+            f"{res.stderr[-8000:]}\n--- slurmctld.log\n{ctld.read_text()[-3000:] if ctld.exists() else ''}")
+    print(f"\nSlurm workflow run: {took:.0f} s")
+    return wd, res.stdout + res.stderr
+
+
+def _slurm_states() -> dict[str, str]:
+    """Slurm job id -> state (squeue keeps finished jobs for MinJobAge = 1 h)."""
+    out = subprocess.run(["squeue", "-h", "--states=all", "-o", "%i|%T"],
+                         capture_output=True, text=True, check=True).stdout
+    return dict(line.split("|") for line in out.split())
+
+
+def test_jobs_went_through_slurm(slurm_run, slurm_cluster):
+    wd, log = slurm_run
+    ids = [line.split("SLURM jobid ")[1].split()[0] for line in log.splitlines()
+           if "has been submitted with SLURM jobid " in line]
+    assert ids, f"no Slurm submissions in the log:\n{log[-3000:]}"
+    states = _slurm_states()
+    assert all(states.get(i) == "COMPLETED" for i in ids), {i: states.get(i) for i in ids}
+    # slurmctld started (main scheduler: "Allocate", backfill: "Started") and completed each, exit 0
+    ctld = (slurm_cluster / "slurmctld.log").read_text()
+    for i in ids:
+        assert re.search(rf"(sched: Allocate|_start_job: Started) JobId={i} ", ctld), i
+        assert f"_job_complete: JobId={i} WEXITSTATUS 0" in ctld, i
+    # the plugin's per-job logs (kept: slurm-keep-successful-logs)
+    logs = {p.stem for p in (wd / ".snakemake" / "slurm_logs").rglob("*.log")}
+    assert logs >= set(ids), set(ids) - logs
+    # grouped: far fewer sbatch calls than rule jobs
+    n_jobs = int(log.split("Job stats:")[1].split("total")[1].split()[0])
+    assert len(ids) <= n_jobs // 2, (len(ids), n_jobs)
+    print(f"\n{n_jobs} rule jobs in {len(ids)} Slurm jobs")
+
+
+def _rule_resources() -> dict[str, tuple[int, int, int]]:
+    """rule -> (threads, mem_mb, runtime) as declared in workflow/rules/*.smk."""
+    out = {}
+    for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
+        for block in re.split(r"^rule ", smk.read_text(), flags=re.M)[1:]:
+            name = block.split(":", 1)[0].strip()
+            get = lambda pat: int(re.search(pat, block).group(1))  # noqa: E731
+            out[name] = (get(r"threads:\s*(\d+)"), get(r"mem_mb=(\d+)"), get(r"runtime=(\d+)"))
+    return out
+
+
+def _minutes(limit: str) -> int:
+    """squeue's time limit ([D-]HH:MM:SS or MM:SS) in minutes."""
+    days, _, hms = limit.rpartition("-")
+    h, m, _ = ([0, 0, 0] + [int(x) for x in hms.split(":")])[-3:]
+    return int(days or 0) * 1440 + h * 60 + m
+
+
+def test_slurm_jobs_ask_for_their_rules_resources(slurm_run):
+    """A grouped job runs its rules one after another: largest CPUs and memory, summed runtime."""
+    wd, log = slurm_run
+    ids = {line.split("SLURM jobid ")[1].split()[0] for line in log.splitlines()
+           if "has been submitted with SLURM jobid " in line}
+    rules = _rule_resources()
+    subjects = pd.read_csv(wd / "config" / "subjects.tsv", sep="\t")
+    levels_per_subject = set(subjects.groupby("subject").size())
+    out = subprocess.run(["squeue", "-h", "--states=all", "-o", "%i|%C|%m|%l|%k"],
+                         capture_output=True, text=True, check=True).stdout
+    seen = set()
+    for line in out.split():
+        jobid, cpus, mem, limit, comment = line.split("|")
+        if jobid not in ids:
+            continue
+        seen.add(jobid)
+        if comment.startswith("rule_") and "_wildcards_" in comment:   # one rule job
+            members = [comment[len("rule_"):].split("_wildcards_")[0]]
+        else:                                                          # rule_<group>_<rules>
+            rest, members = comment[len("rule_"):].split("_", 1)[1], []
+            for r in sorted(rules, key=len, reverse=True):             # "deformation_table" before "tables"
+                if r in rest:
+                    members.append(r)
+                    rest = rest.replace(r, "")
+        assert members, comment
+        assert int(cpus) == max(rules[r][0] for r in members), (comment, cpus)
+        assert mem == f"{max(rules[r][1] for r in members)}M", (comment, mem)
+        if comment.endswith("..."):                                    # long names are cut
+            continue
+        if sorted(members) == ["personalise", "stack"]:
+            allowed = {n * rules["personalise"][2] + rules["stack"][2] for n in levels_per_subject}
+        else:
+            allowed = {sum(rules[r][2] for r in members)}
+        assert _minutes(limit) in allowed, (comment, limit, allowed)
+    assert seen == ids
+
+
+def _outputs(root: Path):
+    return sorted(p.relative_to(root) for p in (root / "results").rglob("*")
+                  if p.is_file() and "logs" not in p.parts and "benchmarks" not in p.parts
+                  and p.name != "report.html")
+
+
+def _without_timings(obj):
+    """JSON statistics without their wall-clock fields (``seconds``, ``*_seconds``)."""
+    if isinstance(obj, dict):
+        return {k: _without_timings(v) for k, v in obj.items() if "seconds" not in k}
+    if isinstance(obj, list):
+        return [_without_timings(v) for v in obj]
+    return obj
+
+
+def _assert_close(a, b, where):
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for k in a:
+            _assert_close(a[k], b[k], f"{where}:{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_close(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=0, abs=1e-9, nan_ok=True), where
+    else:
+        assert a == b, where
+
+
+def test_outputs_equal_a_local_run(slurm_run, workflow_run):
+    """Same files; meshes equal within 1e-9 mm, tables and statistics equal but for timings."""
+    wd, _ = slurm_run
+    ours, local = _outputs(wd), _outputs(workflow_run)
+    assert ours and ours == local
+    for rel in ours:
+        a, b = wd / rel, workflow_run / rel
+        if filecmp.cmp(a, b, shallow=False) or rel.suffix in {".png", ".vtm"}:
+            continue  # pictures: the same meshes rendered (checked below); .vtm: an index of the .vtu/.ply
+        if rel.suffix == ".tsv":
+            ta, tb = (pd.read_csv(p, sep="\t") for p in (a, b))
+            keep = [c for c in ta.columns if "seconds" not in c]
+            pd.testing.assert_frame_equal(ta[keep], tb[keep], check_exact=False, rtol=0, atol=1e-9,
+                                          obj=str(rel))
+        elif rel.suffix == ".json":
+            _assert_close(_without_timings(io.read_json(a)), _without_timings(io.read_json(b)), str(rel))
+        elif rel.suffix in {".ply", ".vtu"}:
+            read = io.read_ply if rel.suffix == ".ply" else io.read_vtu
+            (va, ca), (vb, cb) = read(a), read(b)
+            np.testing.assert_array_equal(ca, cb, err_msg=str(rel))
+            np.testing.assert_allclose(va, vb, rtol=0, atol=1e-9, err_msg=str(rel))
+        elif rel.name.endswith(".nii.gz"):
+            import SimpleITK as sitk
+
+            ia, ib = io.read_image(a), io.read_image(b)
+            np.testing.assert_array_equal(sitk.GetArrayFromImage(ia), sitk.GetArrayFromImage(ib), err_msg=str(rel))
+            for get in ("GetSpacing", "GetOrigin", "GetDirection"):
+                np.testing.assert_allclose(getattr(ia, get)(), getattr(ib, get)(), rtol=0, atol=1e-9)
+        else:
+            pytest.fail(f"{rel} differs from the local run's")
