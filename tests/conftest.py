@@ -17,6 +17,24 @@ LUMBAR_LABELS = DATA / "ct" / "lumbar_ct_labels.nii.gz"
 LUMBAR_LABEL = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
 
 
+def copy_slices(src, dst, names=None):
+    """Copy a series' files (or only ``names``) into ``dst``, to break the copy, not the original."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for path in sorted(src.iterdir()) if names is None else [src / n for n in names]:
+        shutil.copy(path, dst / path.name)
+    return dst
+
+
+def edit_dicom(path, **attrs):
+    """Set DICOM attributes of one file in place (pydicom keywords)."""
+    import pydicom
+
+    ds = pydicom.dcmread(path)
+    for name, value in attrs.items():
+        setattr(ds, name, value)
+    ds.save_as(path)
+
+
 def snakemake(workdir, *args, check=True):
     """Run this repo's workflow in ``workdir`` (which holds config/ and data/)."""
     cmd = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / "Snakefile"),

@@ -48,19 +48,7 @@ def assert_same_grid(image, ref, atol=1e-4):
     np.testing.assert_allclose(image.GetDirection(), ref.GetDirection(), rtol=0, atol=1e-6)
 
 
-def copy_slices(src, dst, names=None):
-    dst.mkdir(parents=True, exist_ok=True)
-    files = sorted(src.iterdir())
-    for path in files if names is None else [src / n for n in names]:
-        shutil.copy(path, dst / path.name)
-    return dst
-
-
-def edit(path, **attrs):
-    ds = pydicom.dcmread(path)
-    for name, value in attrs.items():
-        setattr(ds, name, value)
-    ds.save_as(path)
+from conftest import copy_slices, edit_dicom as edit  # noqa: E402
 
 
 # --- agreement with SimpleITK / GDCM ------------------------------------------

@@ -21,6 +21,7 @@ import SimpleITK as sitk
 from vertebraflow.dicom import DicomError, read_series
 
 from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, make_workdir, snakemake
+from conftest import copy_slices as copy_series, edit_dicom as edit
 
 LUMBAR_UID = "1.2.826.0.1.3680043.8.498.136277145527.1"
 NAMES5 = [f"IM{i:04d}.dcm" for i in range(1, 6)]
@@ -32,17 +33,7 @@ def lumbar():
 
 
 def copy_slices(dst, names=None, src=LUMBAR_DICOM):
-    dst.mkdir(parents=True, exist_ok=True)
-    for path in sorted(src.iterdir()) if names is None else [src / n for n in names]:
-        shutil.copy(path, dst / path.name)
-    return dst
-
-
-def edit(path, **attrs):
-    ds = pydicom.dcmread(path)
-    for name, value in attrs.items():
-        setattr(ds, name, value)
-    ds.save_as(path)
+    return copy_series(src, dst, names)
 
 
 def hu(path):
