@@ -42,10 +42,10 @@ def small_workdir(path, broken=True):
         rows.append("broken\tL3\tbroken_L3.csv")
     (wd / "config" / "subjects.tsv").write_text("\n".join(rows) + "\n")
     cfg = (wd / "config" / "config.yaml").read_text()
-    for a, b in [("resample_mm: 1.0", "resample_mm: 3.0"), ("poisson_depth: 9", "poisson_depth: 5"),
-                 ("edge_length_mm: 1.0", "edge_length_mm: 4.0"), ("target_vertices: 500", "target_vertices: 100")]:
-        assert a in cfg
-        cfg = cfg.replace(a, b)
+    for key, value in [("resample_mm", "3.0"), ("poisson_depth", "5"), ("edge_length_mm", "4.0"),
+                       ("target_vertices", "100")]:  # a coarse, fast configuration
+        cfg, n = re.subn(rf"^(\s*{key}:) [^\s#]+", rf"\g<1> {value}", cfg, flags=re.M)
+        assert n == 1, key
     (wd / "config" / "config.yaml").write_text(cfg)
     return wd
 

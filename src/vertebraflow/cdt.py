@@ -28,8 +28,9 @@ from .mesh import is_closed_manifold, orient_outward, signed_volume
 
 # Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
 # ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the
-# per-tet-minimum dihedral's 1st percentile at ~16 deg (the default ``pq1.5/10o/150``:
-# ~25% fewer tets, ~14 deg), and it keeps the surface as a
+# per-tet-minimum dihedral's 1st percentile at ~16 deg (the default ``pq1.5/15o/150``
+# is as fast; ``/10`` saved ~10% of the tets but left slivers that a personalisation
+# inverted: 1 tet of L1 for paper_subject2), and it keeps the surface as a
 # PLC, so tet volume equals the surface's enclosed volume to round-off (checked in
 # the tests). pytetwild took 37-52 s, moves the boundary within its envelope and is
 # not in the pinned environment. TetGen's known weakness -- ``pq1.2`` on a raw
@@ -320,7 +321,7 @@ def orient_tets(nodes, tets):
     return tets, int(neg.sum()), int((det == 0).sum())
 
 
-def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=10.0, opt_max_dihedral=150.0,
+def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=15.0, opt_max_dihedral=150.0,
                    max_volume=None, preserve_boundary=False):
     """TetGen constrained quality Delaunay tetrahedralization of a closed surface.
 
@@ -474,7 +475,7 @@ def auto_poisson_depth(points, voxel_mm, scale=1.1):
 def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5, poisson_depth=None,
               point_weight=10.0, samples_per_node=1.0, poisson_iters=4, edge_length_mm=1.0,
               max_surface_dist_mm=0.25, remesh_iterations=None, feature_deg=60.0, threads=1, quality=1.5,
-              min_dihedral=10.0, opt_max_dihedral=150.0, max_volume=None, preserve_boundary=False) -> dict:
+              min_dihedral=15.0, opt_max_dihedral=150.0, max_volume=None, preserve_boundary=False) -> dict:
     """Mask -> contour cloud -> surface -> constrained Delaunay tets, with timings.
 
     Parameters are those of :func:`contour_point_cloud`,

@@ -95,7 +95,7 @@ properties:
         type: number
         minimum: 1.0
         default: 1.5
-        description: TetGen radius-edge ratio bound (switch q, with a 10 deg minimum dihedral)
+        description: TetGen radius-edge ratio bound (switch q, with a 15 deg minimum dihedral target)
   decimate:
     type: object
     default: {}
