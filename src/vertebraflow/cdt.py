@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from .mesh import is_closed_manifold, orient_outward, signed_volume
+from .surface import index_to_physical as _index_to_physical
 
 # Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
 # ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the
@@ -54,8 +55,7 @@ def index_to_physical(index, image):
     axis-aligned grid; with direction cosines D this is ``origin + D @ (spacing * idx)``,
     which is exactly SimpleITK's TransformContinuousIndexToPhysicalPoint.
     """
-    origin, spacing, direction = _image_geometry(image)
-    return origin + (np.asarray(index, dtype=np.float64) * spacing) @ direction.T
+    return _index_to_physical(image, index)
 
 
 # ------------------------------------------------------------------ 1. point cloud

@@ -75,6 +75,7 @@ import SimpleITK as sitk
 from scipy import ndimage as ndi
 
 from .landmarks_io import LANDMARKS as LANDMARK_NAMES  # one list of names, kept in landmarks_io
+from .surface import index_to_physical as _index_to_physical
 
 #: Grid spacing (mm) of the frame-aligned analysis volume.
 WORK_SPACING_MM = 1.0
@@ -121,12 +122,6 @@ class LandmarkDetails:
 
 
 # ------------------------------------------------------------------------ geometry
-def _index_to_physical(image, ijk):
-    o = np.asarray(image.GetOrigin(), dtype=np.float64)
-    a = np.asarray(image.GetDirection(), dtype=np.float64).reshape(3, 3) * np.asarray(image.GetSpacing())[None, :]
-    return o + np.asarray(ijk, dtype=np.float64) @ a.T
-
-
 def _disk(radius_vox):
     r = int(np.ceil(radius_vox))
     y, x = np.mgrid[-r:r + 1, -r:r + 1]

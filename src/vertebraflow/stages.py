@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from . import io, mesh
+from .surface import mask_voxel_volume
 
 log = logging.getLogger("vertebraflow")
 
@@ -127,7 +128,7 @@ def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=20, pa
     v, f = mc(m, smoothing_iterations=smoothing_iterations, passband=passband, threads=threads)
     seconds = time.perf_counter() - t0
     stats = mesh.mesh_summary(v, f) | {"seconds": seconds}
-    stats["mask_volume_mm3"] = float(np.prod(m.GetSpacing()) * _count(m))
+    stats["mask_volume_mm3"] = mask_voxel_volume(m)
     io.write_ply(mesh_path, v, f, normals=mesh.vertex_normals(v, f))
     io.write_json(stats, stats_path)
     log.info("marching cubes %s", stats)
@@ -144,7 +145,7 @@ def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=7, edge_le
     io.write_vtu(tets_path, nodes, tets)
     io.write_ply(surface_path, sv, sf, normals=mesh.vertex_normals(sv, sf))
     stats = dict(result["stats"])
-    stats["mask_volume_mm3"] = float(np.prod(m.GetSpacing()) * _count(m))
+    stats["mask_volume_mm3"] = mask_voxel_volume(m)
     io.write_json(stats, stats_path)
     log.info("cdt %s", stats)
 
@@ -220,11 +221,6 @@ def _array(image):
 
     return sitk.GetArrayViewFromImage(image)
 
-
-def _count(image):
-    import SimpleITK as sitk
-
-    return int(np.count_nonzero(sitk.GetArrayViewFromImage(image)))
 
 
 # ------------------------------------------------------------------ personalisation
