@@ -64,18 +64,19 @@ def cohort(tmp_path_factory):
 def test_keep_going_finishes_the_good_subject_and_reports_the_broken_one(cohort):
     wd, res = cohort
     assert res.returncode != 0
-    for name in ["spine.vtm", "spine.ply", "spine.png", "indices.json", "L3.ply", "L3_decimated.ply", "L3.vtu"]:
+    for name in ["spine.vtm", "spine.ply", "spine.png", "indices.json", "deformation.tsv", "vertebrae/L3.ply",
+                 "vertebrae/L3_decimated.ply", "vertebrae/L3.vtu"]:
         assert (wd / "results/subjects/good" / name).stat().st_size > 0, name
     for name in MESH_FILES + ["models.png", "landmarks.mrk.json"]:
         assert (wd / "results/standard/L3" / name).stat().st_size > 0, name
     assert (wd / "results/tables/mesh_comparison.tsv").exists()
     assert not list((wd / "results/subjects").glob("broken/*"))  # nothing half-made for it
-    log = (wd / "results/logs/personalise/broken_L3.log").read_text()
+    log = (wd / "results/logs/personalise/broken.log").read_text()
     assert "ERROR" in log and "broken_L3.csv" in log and "nan" in log.lower(), log
     failed = pd.read_csv(wd / "results/failed.tsv", sep="\t")
     assert list(failed.columns) == ["rule", "item", "reason", "log"]
-    assert failed[["rule", "item"]].values.tolist() == [["personalise", "broken_L3"]], failed
-    assert "broken_L3.csv" in failed["reason"][0] and failed["log"][0].endswith("personalise/broken_L3.log")
+    assert failed[["rule", "item"]].values.tolist() == [["personalise", "broken"]], failed
+    assert "broken_L3.csv" in failed["reason"][0] and failed["log"][0].endswith("personalise/broken.log")
 
 
 @pytest.mark.slow

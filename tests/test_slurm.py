@@ -133,8 +133,6 @@ def test_slurm_jobs_ask_for_their_rules_resources(slurm_run):
     ids = {line.split("SLURM jobid ")[1].split()[0] for line in log.splitlines()
            if "has been submitted with SLURM jobid " in line}
     rules = _rule_resources()
-    subjects = pd.read_csv(wd / "config" / "subjects.tsv", sep="\t")
-    levels_per_subject = set(subjects.groupby("subject").size())
     out = subprocess.run(["squeue", "-h", "--states=all", "-o", "%i|%C|%m|%l|%k"],
                          capture_output=True, text=True, check=True).stdout
     seen = set()
@@ -156,11 +154,7 @@ def test_slurm_jobs_ask_for_their_rules_resources(slurm_run):
         assert mem == f"{max(rules[r][1] for r in members)}M", (comment, mem)
         if comment.endswith("..."):                                    # long names are cut
             continue
-        if sorted(members) == ["personalise", "stack"]:
-            allowed = {n * rules["personalise"][2] + rules["stack"][2] for n in levels_per_subject}
-        else:
-            allowed = {sum(rules[r][2] for r in members)}
-        assert _minutes(limit) in allowed, (comment, limit, allowed)
+        assert _minutes(limit) == sum(rules[r][2] for r in members), (comment, limit)
     assert seen == ids
 
 

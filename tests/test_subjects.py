@@ -11,6 +11,7 @@ from vertebraflow.kriging import KrigingDeformation
 from vertebraflow.landmarks_io import LANDMARKS, read_point_pairs
 from vertebraflow.spine import spine_indices, vertebra_frame
 from vertebraflow.subjects import (
+    synthetic_cohort,
     apply_similarity, paper_subject_final_points, paper_subject_fit, scoliosis_demo_final_points,
     similarity_transform,
 )
@@ -199,3 +200,29 @@ def test_kriging_with_demo_points_moves_mesh_rigidly():
         t = np.array(truth["per_level"][lv]["translation"])
         np.testing.assert_allclose(moved, v @ R.T + t, atol=1e-6)
         assert np.abs(moved - v).max() > 5.0                          # it did move
+
+
+# ------------------------------------------------------------------ the generated cohort
+def test_synthetic_cohort_is_deterministic_and_each_spine_has_its_cobb_angle():
+    lms, _ = synthetic_spine()
+    a = synthetic_cohort(lms, 12, seed=3, noise_mm=0.0)
+    b = synthetic_cohort(lms, 12, seed=3, noise_mm=0.0)
+    assert list(a) == [f"cohort{i:04d}" for i in range(1, 13)]
+    cobbs = []
+    for sid, (final, truth) in a.items():
+        assert sorted(final) == sorted(lms)
+        for lv in lms:
+            np.testing.assert_array_equal(arr(final[lv]), arr(b[sid][0][lv]))
+        measured = spine_indices(final)["cobb"]["angle_deg"]
+        assert measured == pytest.approx(truth["cobb_deg"], abs=0.5)
+        cobbs.append(truth["cobb_deg"])
+    assert 0.0 <= min(cobbs) and max(cobbs) <= 40.0 and np.std(cobbs) > 5.0  # subjects differ
+    assert {t["convex_side"] for _, t in a.values()} == {"left", "right"}
+
+
+def test_synthetic_cohort_noise_is_the_requested_size():
+    lms, _ = synthetic_spine()
+    clean = synthetic_cohort(lms, 30, seed=5, noise_mm=0.0)
+    noisy = synthetic_cohort(lms, 30, seed=5, noise_mm=0.5)
+    d = np.concatenate([arr(noisy[s][0][lv]) - arr(clean[s][0][lv]) for s in clean for lv in lms])
+    assert 0.4 < d.std() < 0.6 and abs(d.mean()) < 0.1

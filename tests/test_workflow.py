@@ -132,6 +132,15 @@ def test_changing_levels_reruns_segmentation_and_downstream_only(workflow_run, t
     assert int(stats["segment"]) == len(LEVELS)
 
 
+def test_changing_kriging_reruns_personalisation_only(workflow_run, tmp_path):
+    override = tmp_path / "cubic.yaml"
+    override.write_text("kriging:\n  kernel: cubic\n")
+    res = snakemake(workflow_run, "-n", "--configfile", str(override))
+    stats = dict(re.findall(r"^(\w+)\s+(\d+)$", res.stdout + res.stderr, flags=re.M))
+    assert stats.pop("personalise") == str(len(SUBJECTS)), stats  # one job per subject
+    assert set(stats) <= {"deformation_table", "all", "total"}, stats
+
+
 # ------------------------------------------------------------------ personalisation
 SUBJECTS = {"paper_subject1": ["L2"], "paper_subject2": ["L1"], "scoliosis_demo": ["L1", "L2", "L3", "L4", "L5"]}
 
@@ -166,7 +175,7 @@ def test_personalised_vertebra_hits_the_subject_points(workflow_run):
     initial = read_points(std(workflow_run, "L2", "landmarks.csv"))
     final = read_points(workflow_run / "data/subjects/paper_subject1/L2.csv")
     v0, _ = io.read_ply(std(workflow_run, "L2", "mc.ply"))
-    v1, _ = io.read_ply(workflow_run / "results/subjects/paper_subject1/L2.ply")
+    v1, _ = io.read_ply(workflow_run / "results/subjects/paper_subject1/vertebrae/L2.ply")
     np.testing.assert_allclose(KrigingDeformation(initial, final).apply(v0), v1, atol=1e-6)
 
 

@@ -34,7 +34,7 @@ slurm-keep-successful-logs: true
 # member's CPUs, memory and the sum of their runtimes only if `cores` (above) is 1;
 # marching_cubes (2 threads) therefore stays its own Slurm job. Per level: `standard`
 # (ingest, roi, segment), marching_cubes, `surface` (cdt, decimate, landmarks,
-# comparison, picture). Per subject: its personalised vertebrae and spine. The two
+# comparison, picture). `personalise` is already one job per subject. The two
 # cohort tables: one job.
 groups:
   ingest: standard
@@ -45,8 +45,6 @@ groups:
   landmarks: surface
   compare_meshes: surface
   render_standard: surface
-  personalise: subject
-  stack: subject
   tables: tables
   deformation_table: tables
 group-components:

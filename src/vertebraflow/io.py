@@ -45,6 +45,33 @@ def atomic_output(path, suffix=None):
         raise
 
 
+@contextlib.contextmanager
+def atomic_directory(path):
+    """Yield a temporary folder beside ``path``; swap it in for ``path`` on success.
+
+    For outputs that are a folder of files (a subject's personalised vertebrae): a
+    failure removes the temporary folder, so no half-filled folder takes the name.
+    """
+    import shutil
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)
+        if path.exists():
+            shutil.rmtree(path)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError) and not str(exc).startswith("cannot write"):
+            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from exc
+        raise
+
+
 def write_image(image, path):
     """Write a SimpleITK image atomically (format from the extension, compressed).
 
@@ -94,6 +121,27 @@ def write_tsv(df, path):
     """Write a pandas DataFrame as TSV atomically (no index)."""
     with atomic_output(path) as tmp:
         df.to_csv(tmp, sep="\t", index=False, float_format="%.6g")
+
+
+def write_rows_tsv(rows, columns, path):
+    """Write dict rows as TSV, formatted like :func:`write_tsv` (floats ``%.6g``).
+
+    The csv module instead of pandas: a per-subject job should not pay pandas' import.
+    """
+    import csv
+    import io as _stdio
+
+    def cell(v):
+        if isinstance(v, (float, np.floating)):
+            return "%.6g" % v
+        return "" if v is None else str(v)
+
+    buf = _stdio.StringIO()
+    writer = csv.writer(buf, delimiter="\t", lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows([cell(r.get(c)) for c in columns] for r in rows)
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(buf.getvalue())
 
 
 def write_ply(path, vertices, faces, normals=None, point_data=None):
@@ -147,21 +195,59 @@ def read_ply(path):
 
 
 def write_vtu(path, nodes, tets, cell_data=None):
-    """Write a tetrahedral mesh as VTK XML unstructured grid (ParaView, meshio)."""
-    import meshio
+    """Write a tetrahedral mesh as VTK XML unstructured grid (ParaView, 3D Slicer, meshio).
 
-    mesh = meshio.Mesh(
-        np.asarray(nodes, dtype=np.float64),
-        [("tetra", np.asarray(tets, dtype=np.int64))],
-        cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()},
-    )
+    VTK's own writer, appended raw binary, zlib level 1: ~7x faster than meshio's
+    base64 zlib-6 and smaller (measured 0.08 s / 2.4 MB vs 0.54 s / 3.1 MB on a
+    136k-tet vertebra), which matters when a cohort writes one per vertebra.
+    """
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import VTK_TETRA, vtkCellArray, vtkUnstructuredGrid
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
+
+    nodes = np.ascontiguousarray(nodes, dtype=np.float64).reshape(-1, 3)
+    tets = np.ascontiguousarray(tets, dtype=np.int64).reshape(-1, 4)
+    grid = vtkUnstructuredGrid()
+    points = vtkPoints()
+    points.SetData(numpy_to_vtk(nodes, deep=True))
+    grid.SetPoints(points)
+    cells = vtkCellArray()
+    cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 4 * len(tets) + 1, 4, dtype=np.int64), deep=True),
+                  numpy_to_vtkIdTypeArray(tets.ravel().copy(), deep=True))
+    grid.SetCells(VTK_TETRA, cells)
+    for name, values in (cell_data or {}).items():
+        arr = numpy_to_vtk(np.ascontiguousarray(values), deep=True)
+        arr.SetName(name)
+        grid.GetCellData().AddArray(arr)
     with atomic_output(path) as tmp:
-        meshio.write(tmp, mesh, file_format="vtu")
+        writer = vtkXMLUnstructuredGridWriter()
+        writer.SetFileName(str(tmp))
+        writer.SetInputData(grid)
+        writer.SetDataModeToAppended()
+        writer.EncodeAppendedDataOff()
+        writer.SetCompressorTypeToZLib()
+        writer.SetCompressionLevel(1)
+        if writer.Write() != 1:
+            raise OSError(f"vtkXMLUnstructuredGridWriter could not write {path}")
 
 
 def read_vtu(path):
-    """Read a tetrahedral mesh; returns (nodes (N,3), tets (M,4))."""
-    import meshio
+    """Read a tetrahedral mesh; returns (nodes (N,3) float64, tets (M,4) int64)."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
-    mesh = meshio.read(path)
-    return np.asarray(mesh.points, dtype=np.float64), np.asarray(mesh.cells_dict["tetra"], dtype=np.int64)
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    reader = vtkXMLUnstructuredGridReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    grid = reader.GetOutput()
+    if grid is None or grid.GetNumberOfPoints() == 0:
+        raise ValueError(f"{path}: not a readable VTK unstructured grid (no points)")
+    types = vtk_to_numpy(grid.GetCellTypes()) if grid.GetNumberOfCells() else np.zeros(0)
+    if np.any(types != 10):  # VTK_TETRA
+        raise ValueError(f"{path}: expected only tetrahedra, found cell types {sorted(set(types.tolist()))}")
+    nodes = vtk_to_numpy(grid.GetPoints().GetData()).astype(np.float64)
+    tets = vtk_to_numpy(grid.GetCells().GetConnectivityArray()).astype(np.int64).reshape(-1, 4)
+    return nodes, tets

@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from . import io, mesh
 from .surface import mask_voxel_volume
@@ -100,6 +99,8 @@ def segment(roi_path, outputs, level, label_map=None, label=None, resample_mm=1.
 
 def segmentation_table(binary, multilevel, mask):
     """Per axial slice: areas (px, mm^2) of the three masks and binary-vs-multilevel Dice; last row 'total'."""
+    import pandas as pd  # lazily: the per-subject jobs do without its import time
+
     from . import segment as seg
 
     cmp_ = seg.compare_masks(binary, multilevel)["areas"]
@@ -179,6 +180,8 @@ def compare_meshes(mc_path, cdt_path, out_path):
 
 def tables(levels, inputs, mesh_comparison, segmentation):
     """Cohort tables: the paper's Table 1 (+ checks) and the segmentation summary."""
+    import pandas as pd  # lazily: the per-subject jobs do without its import time
+
     rows, seg_rows = [], []
     for i, level in enumerate(levels):
         g = io.read_json(inputs.geometry[i])
@@ -240,12 +243,14 @@ def landmarks(mask_path, mesh_path, csv_path, mrk_path, override=None, level=Non
     log.info("landmarks of %s %s", level, source)
 
 
-def personalise(initial_path, final_path, meshes, outputs, subject, level, drift="linear", kernel="linear",
-                nugget=0.0):
-    """Dual kriging of one standard vertebra onto one subject's control points.
+def personalise_level(initial_path, final_path, standard, subject, level, drift="linear", kernel="linear",
+                      nugget=0.0):
+    """Dual kriging of one standard vertebra onto one subject's control points (in memory).
 
-    ``meshes`` holds the standard model's ``surface`` (mc.ply), ``decimated`` and ``tets``
-    (cdt.vtu); the same field moves all three and the deformation stats are written.
+    ``standard`` holds the level's standard model as arrays: ``surface`` and
+    ``decimated`` (vertices, faces), ``tets`` (nodes, tets). The same field moves all
+    three. Returns ``(moved, stats, final_points)`` with ``moved`` shaped like
+    ``standard``.
     """
     from .kriging import KrigingDeformation, self_intersections, tet_inversions
     from .landmarks_io import read_points
@@ -253,44 +258,84 @@ def personalise(initial_path, final_path, meshes, outputs, subject, level, drift
     initial, final = read_points(initial_path), read_points(final_path)
     field = KrigingDeformation(initial, final, drift=drift, kernel=kernel, nugget=nugget)
     t0 = time.perf_counter()
-    v, f = io.read_ply(meshes.surface)
-    moved = field.apply(v)
-    dv, df = io.read_ply(meshes.decimated)
-    dmoved = field.apply(dv)
-    nodes, tets = io.read_vtu(meshes.tets)
-    nmoved = field.apply(nodes)
+    (v, f), (dv, df), (nodes, tets) = standard["surface"], standard["decimated"], standard["tets"]
+    moved = {"surface": (field.apply(v), f), "decimated": (field.apply(dv), df),
+             "tets": (field.apply(nodes), tets)}
     seconds = time.perf_counter() - t0
-    disp = np.linalg.norm(moved - v, axis=1)
+    mv, mdv, mnodes = moved["surface"][0], moved["decimated"][0], moved["tets"][0]
+    disp = np.linalg.norm(mv - v, axis=1)
     stats = {
         "subject": subject, "level": level, "drift": drift, "kernel": kernel, "nugget": nugget,
         "max_control_point_residual_mm": float(np.linalg.norm(field.residuals(), axis=1).max()),
         "mean_vertex_displacement_mm": float(disp.mean()),
         "max_vertex_displacement_mm": float(disp.max()),
-        "inverted_tets": tet_inversions(nmoved, tets),
-        "self_intersecting_faces": self_intersections(moved, f),
-        "self_intersecting_faces_decimated": self_intersections(dmoved, df),
-        "volume_ratio": mesh.signed_volume(moved, f) / mesh.signed_volume(v, f),
+        "inverted_tets": tet_inversions(mnodes, tets),
+        "self_intersecting_faces": self_intersections(mv, f),
+        "self_intersecting_faces_decimated": self_intersections(mdv, df),
+        "volume_ratio": mesh.signed_volume(mv, f) / mesh.signed_volume(v, f),
         "seconds": seconds,
     }
-    io.write_ply(outputs.surface, moved, f, normals=mesh.vertex_normals(moved, f))
-    io.write_ply(outputs.decimated, dmoved, df, normals=mesh.vertex_normals(dmoved, df))
-    io.write_vtu(outputs.tets, nmoved, tets)
-    io.write_json(stats, outputs.stats)
-    log.info("personalised %s %s: %s", subject, level, stats)
+    return moved, stats, final
 
 
-def stack_spine(subject, levels, decimated, surfaces, control_points, outputs):
-    """A subject's personalised vertebrae as one spine: .vtm, labelled .ply, picture, indices."""
+DEFORMATION_COLUMNS = [
+    "subject", "level", "max_control_point_residual_mm", "mean_vertex_displacement_mm",
+    "max_vertex_displacement_mm", "inverted_tets", "self_intersecting_faces",
+    "self_intersecting_faces_decimated", "volume_ratio", "drift", "kernel", "nugget", "seconds",
+]
+
+
+def personalise_subject(subject, levels, standard_paths, control_points, outputs, drift="linear",
+                        kernel="linear", nugget=0.0):
+    """All of one subject's vertebrae and its stacked spine, in one job.
+
+    One job per subject (not per vertebra) keeps Python start-up, imports and the
+    scheduler's per-job cost out of the per-vertebra cost of a cohort run.
+
+    ``standard_paths`` maps each level to its standard model files (``initial``
+    landmarks.csv, ``surface`` mc.ply, ``decimated`` decimated.ply, ``tets`` cdt.vtu);
+    ``control_points`` maps each level to the subject's final points. ``outputs`` has
+    ``vertebrae`` (a folder: ``{level}.ply``, ``{level}_decimated.ply``, ``{level}.vtu``),
+    ``deformation`` (one TSV row per level), ``vtm``, ``ply``, ``png`` and ``indices``.
+    A bad level fails the subject with the file named; nothing is left half-written.
+    """
     from . import spine
-    from .landmarks_io import read_points
 
-    surf = {lv: io.read_ply(p) for lv, p in zip(levels, surfaces)}
-    small = {lv: io.read_ply(p) for lv, p in zip(levels, decimated)}
-    points = {lv: read_points(p) for lv, p in zip(levels, control_points)}
-    spine.write_multiblock(outputs.vtm, surf)
-    v, f, label = spine.stack(surf)
+    moved, rows, points = {}, [], {}
+    for level in spine.sorted_levels(levels):
+        paths = standard_paths[level]
+        standard = {"surface": io.read_ply(paths["surface"]), "decimated": io.read_ply(paths["decimated"]),
+                    "tets": io.read_vtu(paths["tets"])}
+        moved[level], stats, points[level] = personalise_level(
+            paths["initial"], control_points[level], standard, subject, level,
+            drift=drift, kernel=kernel, nugget=nugget)
+        rows.append(stats)
+        log.info("personalised %s %s: %s", subject, level, stats)
+
+    with io.atomic_directory(outputs.vertebrae) as folder:
+        for level, m in moved.items():
+            (v, f), (dv, df), (nodes, tets) = m["surface"], m["decimated"], m["tets"]
+            io.write_ply(folder / f"{level}.ply", v, f, normals=mesh.vertex_normals(v, f))
+            io.write_ply(folder / f"{level}_decimated.ply", dv, df, normals=mesh.vertex_normals(dv, df))
+            io.write_vtu(folder / f"{level}.vtu", nodes, tets)
+    io.write_rows_tsv(rows, DEFORMATION_COLUMNS, outputs.deformation)
+    stack_spine(subject, {lv: m["surface"] for lv, m in moved.items()},
+                {lv: m["decimated"] for lv, m in moved.items()}, points, outputs)
+
+
+def stack_spine(subject, surfaces, decimated, points, outputs):
+    """A subject's personalised vertebrae as one spine: .vtm, labelled .ply, picture, indices.
+
+    ``surfaces``, ``decimated`` map level -> (vertices, faces); ``points`` level -> the
+    subject's control points.
+    """
+    from . import spine
+
+    levels = list(surfaces)
+    spine.write_multiblock(outputs.vtm, surfaces)
+    v, f, label = spine.stack(surfaces)
     io.write_ply(outputs.ply, v, f, normals=mesh.vertex_normals(v, f), point_data={"level": label})
-    spine.render_spine_png(small, outputs.png, landmarks_by_level=points,
+    spine.render_spine_png(decimated, outputs.png, landmarks_by_level=points,
                            title=f"{subject}: personalised vertebrae {', '.join(spine.sorted_levels(levels))}")
     indices = spine.spine_indices(points)
     indices["subject"] = subject
@@ -299,13 +344,13 @@ def stack_spine(subject, levels, decimated, surfaces, control_points, outputs):
     log.info("spine %s: Cobb %s", subject, indices["cobb"])
 
 
-def deformation_table(stats_paths, out_path):
-    """One row per personalised vertebra (the issue's deformation.tsv)."""
-    cols = ["subject", "level", "max_control_point_residual_mm", "mean_vertex_displacement_mm",
-            "max_vertex_displacement_mm", "inverted_tets", "self_intersecting_faces", "volume_ratio",
-            "drift", "kernel", "nugget"]
-    rows = [io.read_json(p) for p in stats_paths]
-    io.write_tsv(pd.DataFrame(rows)[cols] if rows else pd.DataFrame(columns=cols), out_path)
+def deformation_table(subject_tables, out_path):
+    """One row per personalised vertebra over the cohort (the per-subject tables joined)."""
+    import pandas as pd  # lazily: the per-subject jobs do without its import time
+
+    frames = [pd.read_csv(p, sep="\t") for p in subject_tables]
+    rows = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=DEFORMATION_COLUMNS)
+    io.write_tsv(rows[[c for c in DEFORMATION_COLUMNS if c != "seconds"]], out_path)
 
 
 def render_standard(level, mc_path, cdt_path, decimated_path, png_path):

@@ -281,3 +281,32 @@ def scoliosis_demo_final_points(standard_landmarks_by_level, cobb_deg=25.0, late
         "per_level": per,
     }
     return final, truth
+
+
+def synthetic_cohort(standard_landmarks_by_level, n_subjects, seed=0, max_cobb_deg=40.0, noise_mm=0.5):
+    """Final control points for a generated cohort (benchmarks, scale tests).
+
+    Each subject is a :func:`scoliosis_demo_final_points` spine with its own Cobb angle
+    (uniform in ``[0, max_cobb_deg]``) and convex side, and Gaussian noise of
+    ``noise_mm`` per coordinate on every control point (stereo-radiographic
+    reconstruction error). Deterministic for a given ``seed``.
+
+    Returns ``{subject_id: ({level: Landmarks}, truth)}`` with ids ``cohort0001``...
+    """
+    rng = np.random.default_rng(seed)
+    width = max(4, len(str(n_subjects)))
+    out = {}
+    for i in range(1, n_subjects + 1):
+        cobb = float(rng.uniform(0.0, max_cobb_deg))
+        convex = "left" if rng.random() < 0.5 else "right"
+        if len(standard_landmarks_by_level) > 1:
+            final, truth = scoliosis_demo_final_points(standard_landmarks_by_level, cobb_deg=cobb, convex=convex)
+        else:  # one level: no curve, only the noise
+            final = {lv: Landmarks(dict(lm)) for lv, lm in standard_landmarks_by_level.items()}
+            truth = {"cobb_deg": 0.0, "levels": list(final)}
+        for lv, lm in final.items():
+            final[lv] = Landmarks({n: np.asarray(p, dtype=np.float64) + rng.normal(0.0, noise_mm, 3)
+                                   for n, p in lm.items()})
+        truth["noise_mm"] = noise_mm
+        out[f"cohort{i:0{width}d}"] = (final, truth)
+    return out

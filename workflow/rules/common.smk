@@ -44,10 +44,6 @@ def landmark_override(wildcards):
     return [row["landmarks"]] if "landmarks" in row else []
 
 
-def control_points(wildcards):
-    return SUBJECTS[wildcards.subject][wildcards.level]
-
-
 def subject_levels(wildcards):
     return sorted(SUBJECTS[wildcards.subject])
 
@@ -58,7 +54,7 @@ def all_outputs():
         "mask.nii.gz", "segmentation.tsv", "mc.ply", "cdt.vtu", "cdt_surface.ply", "decimated.ply",
         "landmarks.csv", "landmarks.mrk.json", "models.png",
     ]
-    per_subject = ["spine.vtm", "spine.ply", "spine.png", "indices.json"]
+    per_subject = ["vertebrae", "deformation.tsv", "spine.vtm", "spine.ply", "spine.png", "indices.json"]
     return (
         expand(f"{STD}/{{name}}", level=LEVELS, name=per_level)
         + expand("results/subjects/{subject}/{name}", subject=sorted(SUBJECTS), name=per_subject)

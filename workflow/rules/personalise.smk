@@ -23,43 +23,18 @@ rule landmarks:
 
 
 rule personalise:
-    """Dual kriging of a standard vertebra (surface, decimated, tets) onto a subject's points."""
+    """One subject: dual kriging of each of its standard vertebrae (surface, decimated,
+    tets) onto its control points, then the stacked spine, its picture and indices.
+    One job per subject keeps start-up and imports out of the per-vertebra cost."""
     input:
-        initial=f"{STD}/landmarks.csv",
-        final=control_points,
-        surface=f"{STD}/mc.ply",
-        decimated=f"{STD}/decimated.ply",
-        tets=f"{STD}/cdt.vtu",
+        initial=lambda wc: expand(f"{STD}/landmarks.csv", level=subject_levels(wc)),
+        surface=lambda wc: expand(f"{STD}/mc.ply", level=subject_levels(wc)),
+        decimated=lambda wc: expand(f"{STD}/decimated.ply", level=subject_levels(wc)),
+        tets=lambda wc: expand(f"{STD}/cdt.vtu", level=subject_levels(wc)),
+        final=lambda wc: [SUBJECTS[wc.subject][lv] for lv in subject_levels(wc)],
     output:
-        surface=f"{SUBJ}/{{level}}.ply",
-        decimated=f"{SUBJ}/{{level}}_decimated.ply",
-        tets=f"{SUBJ}/{{level}}.vtu",
-        stats=f"{SUBJ}/{{level}}_deformation.json",
-    params:
-        drift=config["kriging"]["drift"],
-        kernel=config["kriging"]["kernel"],
-        nugget=config["kriging"]["nugget"],
-    log:
-        "results/logs/personalise/{subject}_{level}.log",
-    benchmark:
-        "results/benchmarks/personalise/{subject}_{level}.tsv"
-    conda:
-        "../envs/vertebraflow.yaml"
-    threads: 1
-    resources:
-        mem_mb=2000,
-        runtime=10,
-    script:
-        "../scripts/personalise.py"
-
-
-rule stack:
-    """A subject's personalised vertebrae as one spine, its picture and its indices."""
-    input:
-        decimated=lambda wc: expand(f"{SUBJ}/{{level}}_decimated.ply", subject=wc.subject, level=subject_levels(wc)),
-        surfaces=lambda wc: expand(f"{SUBJ}/{{level}}.ply", subject=wc.subject, level=subject_levels(wc)),
-        control_points=lambda wc: [SUBJECTS[wc.subject][lv] for lv in subject_levels(wc)],
-    output:
+        vertebrae=directory(f"{SUBJ}/vertebrae"),
+        deformation=f"{SUBJ}/deformation.tsv",
         vtm=f"{SUBJ}/spine.vtm",
         ply=f"{SUBJ}/spine.ply",
         png=report(f"{SUBJ}/spine.png", caption="../report/spine.rst", category="Subjects",
@@ -67,22 +42,27 @@ rule stack:
         indices=f"{SUBJ}/indices.json",
     params:
         levels=subject_levels,
+        drift=config["kriging"]["drift"],
+        kernel=config["kriging"]["kernel"],
+        nugget=config["kriging"]["nugget"],
     log:
-        "results/logs/stack/{subject}.log",
+        "results/logs/personalise/{subject}.log",
+    benchmark:
+        "results/benchmarks/personalise/{subject}.tsv"
     conda:
         "../envs/vertebraflow.yaml"
     threads: 1
     resources:
         mem_mb=2000,
-        runtime=10,
+        runtime=15,
     script:
-        "../scripts/stack.py"
+        "../scripts/personalise.py"
 
 
 rule deformation_table:
     """One row per personalised vertebra: residuals, displacements, inverted tets, self-intersections."""
     input:
-        [f"results/subjects/{s}/{lv}_deformation.json" for s in sorted(SUBJECTS) for lv in sorted(SUBJECTS[s])],
+        expand(f"{SUBJ}/deformation.tsv", subject=sorted(SUBJECTS)),
     output:
         report("results/tables/deformation.tsv", caption="../report/deformation.rst", category="Tables"),
     log:
