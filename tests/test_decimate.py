@@ -35,9 +35,9 @@ def smooth_resample(mask, spacing=0.5, sigma_mm=1.5):
     return sitk.Cast(blurred > 0.5, sitk.sitkUInt8)
 
 
-def check_decimated(full, out, target, genus, components=1, tol=0.10):
+def check_decimated(full, out, target, genus, components=1):
     (vf, ff), (v, f) = full, out
-    assert abs(len(v) - target) <= tol * target, (len(v), target)
+    assert len(v) == target, (len(v), target)  # MeshLab stops at the exact Euler face count
     t = mesh.topology(v, f)
     assert mesh.is_watertight(f) and mesh.is_consistently_oriented(f)
     assert t["non_manifold_edges"] == 0 and t["non_manifold_vertices"] == 0 and t["boundary_edges"] == 0, t
@@ -89,7 +89,10 @@ def test_l3_fine_to_500(l3_fine):
     err = dec.decimation_error((v, f), (vd, fd))
     assert err["max"] < 4.0 and err["mean"] < 0.5, err
     assert mesh.signed_volume(vd, fd) == pytest.approx(mesh.signed_volume(v, f), rel=0.03)
-    assert info["attempt"] == "vtk pre-decimation + quadric" and info["target_faces"] == 1000
+    assert info["attempt"] == "fast-simplification + quadric" and not info["failed_attempts"]
+    assert info["target_faces"] == 1000 and info["pre_decimation_faces"] == 4000
+    # same patient-mm frame: the decimated bounding box sits inside the full one (to Hausdorff error)
+    assert np.all(vd.min(0) >= v.min(0) - err["max"]) and np.all(vd.max(0) <= v.max(0) + err["max"])
     print(f"\nL3 0.5 mm {len(f)} faces -> {len(vd)} vertices / {len(fd)} faces in {seconds:.2f} s; "
           f"Hausdorff max {err['max']:.2f} mm, mean {err['mean']:.3f} mm")
 
@@ -157,32 +160,87 @@ def test_decimation_error_measures_distance(l3_coarse):
     assert 0.3 < shifted["mean"] <= 1.0 + 1e-6 and shifted["max"] == pytest.approx(1.0, abs=1e-6)
 
 
-def test_l3_fine_falls_back_when_pre_decimation_breaks(monkeypatch, l3_fine):
-    """A VTK pre-decimation that opens the surface or raises must not leak into the result."""
-    v, f = l3_fine
-    real = dec._pre_decimate
-
-    def opened(*args):
+def opened(real):
+    """A first stage whose result has a hole: the intermediate checks must reject it."""
+    def first_stage(*args):
         pv, pf = real(*args)
-        return pv, pf[1:]  # a hole: the final checks must reject this attempt
+        return pv, pf[1:]
+    return first_stage
 
-    monkeypatch.setattr(dec, "_pre_decimate", opened)
+
+def test_l3_fine_falls_back_when_fast_simplification_breaks(monkeypatch, l3_fine):
+    """A broken fast-simplification result (both sizes) or exception must not leak into the result."""
+    v, f = l3_fine
+    monkeypatch.setattr(dec, "_fast_simplify", opened(dec._fast_simplify))
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
-    assert info["failed_attempts"][0]["attempt"] == "vtk pre-decimation + quadric"
-    assert info["attempt"] == "quadric"
+    failed = info["failed_attempts"]
+    assert [a["attempt"] for a in failed] == ["fast-simplification + quadric", "fast-simplification x4 + quadric"]
+    assert failed[0]["stage"] == "fast-simplification" and any("boundary_edges" in p for p in failed[0]["problems"])
+    assert info["attempt"] == "vtk pre-decimation + quadric"
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+    def broken(*args):
+        raise RuntimeError("fast-simplification failed")
+
+    monkeypatch.setattr(dec, "_fast_simplify", broken)
+    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    assert info["attempt"] == "vtk pre-decimation + quadric"
+    assert "fast-simplification failed" in info["failed_attempts"][0]["problems"][0]
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+
+def test_l3_fine_retries_fast_simplification_larger(monkeypatch, l3_fine):
+    """fast-simplification that pinches at 4000 faces but not at 16000 (as on workflow L2) is retried larger."""
+    v, f = l3_fine
+    real = dec._fast_simplify
+    broken_small = opened(real)
+    monkeypatch.setattr(dec, "_fast_simplify",
+                        lambda vv, ff, n: broken_small(vv, ff, n) if n == dec.PRE_DECIMATION_FACES else real(vv, ff, n))
+    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    assert info["attempt"] == "fast-simplification x4 + quadric"
+    assert [a["attempt"] for a in info["failed_attempts"]] == ["fast-simplification + quadric"]
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+
+def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, l3_fine):
+    v, f = l3_fine
+    monkeypatch.setattr(dec, "_fast_simplify", opened(dec._fast_simplify))
 
     def broken(*args):
         raise RuntimeError("vtk failed")
 
     monkeypatch.setattr(dec, "_pre_decimate", broken)
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
-    assert info["attempt"] == "quadric" and "vtk failed" in info["failed_attempts"][0]["problems"][0]
+    assert info["attempt"] == "quadric" and "vtk failed" in info["failed_attempts"][-1]["problems"][0]
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
 
 
-def test_pre_decimation_can_be_disabled(l3_fine):
+def test_vtk_first_stage_broken_is_rejected(monkeypatch, l3_fine):
     v, f = l3_fine
-    vd, fd, info = dec.decimate(v, f, 500, pre_decimate=False, return_info=True)
-    assert info["attempt"] == "quadric" and not info["failed_attempts"]
+    monkeypatch.setattr(dec, "_pre_decimate", opened(dec._pre_decimate))
+    vd, fd, info = dec.decimate(v, f, 500, pre_decimate="vtk", return_info=True)
+    assert info["failed_attempts"][0]["attempt"] == "vtk pre-decimation + quadric"
+    assert info["attempt"] == "quadric"
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+
+@pytest.mark.parametrize("pre, attempt", [(False, "quadric"), ("vtk", "vtk pre-decimation + quadric"),
+                                          ("fast-simplification", "fast-simplification + quadric")])
+def test_pre_decimation_choice(l3_fine, pre, attempt):
+    v, f = l3_fine
+    vd, fd, info = dec.decimate(v, f, 500, pre_decimate=pre, return_info=True)
+    assert info["attempt"] == attempt and not info["failed_attempts"]
+    check_decimated(l3_fine, (vd, fd), 500, genus=1)
+
+
+def test_pre_decimation_choice_checked(l3_coarse):
+    with pytest.raises(ValueError):
+        dec.decimate(*l3_coarse, 500, pre_decimate="open3d")
+
+
+def test_small_input_skips_pre_decimation(l3_coarse):
+    """Below 2 x 4000 faces MeshLab alone is fast: no first stage is tried."""
+    v, f = l3_coarse
+    assert len(f) < 2 * dec.PRE_DECIMATION_FACES
+    _, _, info = dec.decimate(v, f, 500, return_info=True)
+    assert info["attempt"] == "quadric" and not info["failed_attempts"]

@@ -1,22 +1,31 @@
 """Decimate a closed surface to a few hundred vertices, keeping it closed, manifold and its genus.
 
 MeshLab's quadric edge collapse (Garland & Heckbert, with topology preservation,
-normal-flip prevention, optimal vertex placement and planar quadrics) through pymeshlab.
-The face target follows from the vertex target by Euler's formula: a closed triangle
-mesh has ``E = 3F/2`` and ``V - E + F = chi``, so ``F = 2 (V - chi)``; for one component
-of genus g, ``chi = 2 - 2g`` and ``F = 2V + 4(g - 1)``.  The result is checked with
-``mesh.topology`` and the decimation retried with safer settings if it is not a closed,
-manifold, consistently oriented surface of the input's genus and component count.
+normal-flip prevention, optimal vertex placement and planar quadrics) through pymeshlab
+makes the last step. The face target follows from the vertex target by Euler's formula:
+a closed triangle mesh has ``E = 3F/2`` and ``V - E + F = chi``, so ``F = 2 (V - chi)``;
+for one component of genus g, ``chi = 2 - 2g`` and ``F = 2V + 4(g - 1)``.  MeshLab stops
+at exactly that face count, so a closed result has exactly the target vertex count.
+The result is checked (``mesh.topology``) and the decimation retried with safer
+settings if it is not a closed, manifold, consistently oriented surface of the input's
+genus and component count.
 
-Large inputs (the 0.5 mm marching-cubes surfaces, ~150k faces) are first reduced to
-~10k faces by VTK's topology-preserving ``vtkDecimatePro``, then MeshLab's quadric
-collapse goes to the target: on the 150k-face L3 surface this took ~1.4 s of CPU
-instead of ~3.5 s for MeshLab alone (same loaded machine; ~2.6 s quiet), with the
-same Hausdorff error (1.35 vs 1.38 mm max, 0.16 vs 0.15 mm mean;
-benchmarks/bench_decimate.py). VTK's ``vtkQuadricDecimation`` as the first stage was
-slower (~2.1 s in all) and vertex clustering (``vtkQuadricClustering``, MeshLab's
-clustering) is fast but leaves hundreds of non-manifold edges and changes the genus.
-If the two-stage result fails the checks, the MeshLab-only settings follow.
+Large inputs (at least twice ``max(4000, 4 x target faces)`` faces: the workflow's
+40-47k-face ``mc.ply``, the 0.5 mm ~150k-face surfaces) are first reduced to that many
+faces by fast-simplification (pyvista's wrapper of Sp4cerat's
+Fast-Quadric-Mesh-Simplification: a quadric collapse that is fast but gives no topology
+guarantee), the intermediate mesh is checked like the result (closed, manifold, genus,
+components, orientation), then MeshLab's topology-preserving collapse goes to the
+target. On the 150k-face L3 surface the whole call takes ~0.35-0.43 s of CPU (wall the
+same on a quiet machine) instead of ~2.5 s for MeshLab alone and ~1.2 s with the
+previous ``vtkDecimatePro`` first stage; Hausdorff max/mean 1.14/0.14 mm vs MeshLab
+alone's 1.38/0.15 mm. On the workflow's meshes ~0.12 s instead of ~0.55 s, means within
+0.02 mm of MeshLab alone's (benchmarks/bench_decimate.py). fast-simplification alone,
+straight to the target, is not used: it can miss the exact face count and leave
+non-manifold edges at a few hundred vertices (workflow L2). Its intermediate can be
+broken too (L2, genus 2: a pinched handle at 4000 and 8000 faces, fine at 10000+), so a
+failed first stage is retried at 4x the face count, then replaced by ``vtkDecimatePro``
+(topology-preserving, slower), then by the MeshLab-only settings.
 """
 from __future__ import annotations
 
@@ -77,15 +86,33 @@ def _problems(vertices, faces, want) -> list[str]:
     return bad
 
 
-# Settings tried in turn; later ones trade a little accuracy for robustness. ``pre``:
-# VTK pre-decimation first (only for inputs well above PRE_DECIMATION_FACES).
-PRE_DECIMATION_FACES = 10_000
+# Settings tried in turn; later ones trade speed or a little accuracy for robustness.
+# ``pre``: first stage down to the pre-decimation face count (only for inputs with at
+# least twice that many faces): fast-simplification, else VTK's DecimatePro.
+PRE_DECIMATION_FACES = 4_000
 _ATTEMPTS = (
-    {"name": "vtk pre-decimation + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True, "pre": True},
+    {"name": "fast-simplification + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True,
+     "pre": "fast-simplification"},
+    # fast-simplification can pinch a thin handle at one face count and not at a
+    # larger one (workflow L2, genus 2: broken at 4000 and 8000, fine at 10000+)
+    {"name": "fast-simplification x4 + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True,
+     "pre": "fast-simplification", "pre_scale": 4},
+    {"name": "vtk pre-decimation + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True, "pre": "vtk"},
     {"name": "quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True},
     {"name": "two-stage quadric", "stages": 2, "qualitythr": 0.3, "planarquadric": True},
     {"name": "two-stage quadric, quality 0.5, no planar", "stages": 2, "qualitythr": 0.5, "planarquadric": False},
 )
+PRE_DECIMATORS = ("fast-simplification", "vtk")
+
+
+def _fast_simplify(vertices, faces, target_faces):
+    """fast-simplification's quadric collapse (fast, but no topology guarantee: checked by the caller)."""
+    import fast_simplification
+
+    v, f = fast_simplification.simplify(np.ascontiguousarray(vertices, dtype=np.float64),
+                                        np.ascontiguousarray(faces, dtype=np.int32),
+                                        target_count=int(target_faces))
+    return np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
 
 
 def _pre_decimate(vertices, faces, target_faces):
@@ -102,32 +129,63 @@ def _pre_decimate(vertices, faces, target_faces):
     return _mesh.from_polydata(pro.GetOutput())
 
 
+_PRE = {"fast-simplification": "_fast_simplify", "vtk": "_pre_decimate"}
+
+
+def _meshset_topology(ms) -> dict:
+    """``mesh.topology``'s dict from an existing MeshSet.
+
+    Same pymeshlab measures as ``mesh.topology``, read from the MeshSet already built
+    for cleaning: on a 150k-face input that saves rebuilding it (~0.05 s of a 0.5 s budget).
+    """
+    t = ms.get_topological_measures()
+    return {
+        "non_manifold_edges": int(t["non_two_manifold_edges"]),
+        "non_manifold_vertices": int(t["non_two_manifold_vertices"]),
+        "boundary_edges": int(t["boundary_edges"]),
+        "components": int(t["connected_components_number"]),
+        "genus": int(t["genus"]),
+    }
+
+
 def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
              preserve_normal: bool = True, optimal_placement: bool = True,
-             planar_weight: float = 0.001, pre_decimate: bool = True, return_info: bool = False):
-    """Quadric-edge-collapse a closed manifold surface to about ``target_vertices`` vertices.
+             planar_weight: float = 0.001, pre_decimate: bool | str = True, return_info: bool = False):
+    """Quadric-edge-collapse a closed manifold surface to ``target_vertices`` vertices.
 
     The input is cleaned first (duplicate vertices/faces, null faces, unreferenced
-    vertices); the face target is ``F = 2 (target_vertices - chi)``.  The output is
-    checked to be watertight, edge/vertex-manifold, consistently and outward oriented,
-    with the input's genus and number of components; otherwise the next of a few
-    safer settings is tried, and ``RuntimeError`` raised if none passes. Inputs with
-    at least ``2 * max(PRE_DECIMATION_FACES, 10 * target faces)`` faces are first
-    pre-decimated by VTK (see the module docstring) unless ``pre_decimate`` is False;
-    the MeshLab-only settings are the fallback.
+    vertices); the face target is ``F = 2 (target_vertices - chi)``, which MeshLab hits
+    exactly, so the output has exactly ``target_vertices`` vertices (raised to at least
+    a tetrahedron per component).  The output is checked to be watertight,
+    edge/vertex-manifold, consistently and outward oriented, with the input's genus and
+    number of components; otherwise the next of a few safer settings is tried, and
+    ``RuntimeError`` raised if none passes. Inputs with at least
+    ``2 * max(PRE_DECIMATION_FACES, 4 * target faces)`` faces are first pre-decimated
+    (see the module docstring): ``pre_decimate=True`` tries fast-simplification, then
+    VTK; ``"fast-simplification"`` or ``"vtk"`` only that one; ``False`` none (MeshLab
+    alone). The MeshLab-only settings are always the last fallback.
 
-    Returns ``(vertices, faces)`` (float64 mm, int64, counter-clockwise from outside),
-    plus an ``info`` dict (target faces, attempt used, seconds, input topology) if
-    ``return_info``.
+    Returns ``(vertices, faces)`` (float64 mm in the input's frame, int64,
+    counter-clockwise from outside), plus an ``info`` dict (target faces, attempt used,
+    failed attempts, seconds, input topology) if ``return_info``.
     """
+    if pre_decimate is True:
+        pre_allowed = set(PRE_DECIMATORS)
+    elif not pre_decimate:
+        pre_allowed = set()
+    elif pre_decimate in PRE_DECIMATORS:
+        pre_allowed = {pre_decimate}
+    else:
+        raise ValueError(f"pre_decimate must be a bool or one of {PRE_DECIMATORS}, not {pre_decimate!r}")
     t0 = time.perf_counter()
     ms = _meshset(vertices, faces)
     _clean(ms)
     v_in, f_in = _arrays(ms)
-    want = _mesh.topology(v_in, f_in)
+    want = _meshset_topology(ms)
     if want["boundary_edges"] or want["non_manifold_edges"] or want["non_manifold_vertices"]:
         raise ValueError(f"input is not a closed manifold surface: {want}")
-    chi = len(np.unique(f_in)) - len(f_in) // 2   # closed: E = 3F/2, so chi = V - F/2
+    # cleaned, so every vertex is referenced; closed: E = 3F/2, so chi = V - F/2
+    chi = len(v_in) - len(f_in) // 2
     # at least a tetrahedron's worth of vertices per genus-0 component
     target_vertices = max(int(target_vertices), chi + 2, 4 * want["components"])
     target_faces = target_face_count(target_vertices, chi)
@@ -141,15 +199,27 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
         info.update(attempt="none (already at or below target)", seconds=time.perf_counter() - t0)
         return (v_out, f_out, info) if return_info else (v_out, f_out)
 
-    pre_faces = max(PRE_DECIMATION_FACES, 10 * target_faces)
+    pre_faces = max(PRE_DECIMATION_FACES, 4 * target_faces)
+    info["pre_decimation_faces"] = pre_faces
     for attempt in _ATTEMPTS:
-        if attempt.get("pre"):
-            if not pre_decimate or len(f_in) < 2 * pre_faces:
+        pre = attempt.get("pre")
+        if pre:
+            pre_target = pre_faces * attempt.get("pre_scale", 1)
+            if pre not in pre_allowed or len(f_in) < 2 * pre_target:
                 continue  # small input: MeshLab alone is fast enough
             try:
-                ms_try = _meshset(*_pre_decimate(v_in, f_in, pre_faces))
-            except Exception as exc:  # noqa: BLE001 - any VTK failure: fall back to MeshLab alone
+                first_stage = globals()[_PRE[pre]]  # looked up at call time: tests patch it
+                v_pre, f_pre = first_stage(v_in, f_in, pre_target)
+            except Exception as exc:  # noqa: BLE001 - any first-stage failure: next attempt
                 info["failed_attempts"].append({"attempt": attempt["name"], "problems": [repr(exc)]})
+                continue
+            ms_try = _meshset(v_pre, f_pre)
+            _clean(ms_try)
+            # an intermediate that is already broken is not handed on to MeshLab
+            problems = _problems(*_arrays(ms_try), want)
+            if problems:
+                info["failed_attempts"].append({"attempt": attempt["name"], "stage": pre,
+                                                "problems": problems})
                 continue
         else:
             ms_try = _meshset(v_in, f_in)
