@@ -346,6 +346,8 @@ def write_multiblock(path_vtm, meshes_by_level):
         writer.SetFileName(str(tmp_vtm))
         writer.SetInputData(mb)
         writer.SetDataModeToBinary()
+        writer.SetCompressorTypeToZLib()
+        writer.SetCompressionLevel(1)  # ~3x faster than the default, barely larger (as in io.write_vtu)
         if writer.Write() != 1 or not tmp_vtm.is_file():
             raise OSError(f"vtkXMLMultiBlockDataWriter failed to write {path_vtm}")
         back = read_multiblock(tmp_vtm)
