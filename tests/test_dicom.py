@@ -104,6 +104,29 @@ def test_hu_values(lumbar, thoracic):
     assert sitk.GetArrayViewFromImage(thoracic[0]).min() == -1024
 
 
+@pytest.mark.parametrize("case", ["int16", "beyond_int16_late", "beyond_int16_first", "fractional"])
+def test_per_slice_rescale_and_dtype(tmp_path, case):
+    """Each slice keeps its own rescale; int16 only while every value fits, else float32, exact."""
+    names = [f"IM{i:04d}.dcm" for i in range(1, 6)]
+    copy_slices(LUMBAR, tmp_path, names)
+    victim = {"int16": None, "beyond_int16_late": 3, "beyond_int16_first": 0, "fractional": 2}[case]
+    if case.startswith("beyond"):  # integral, but HU up to ~40000: no longer fits int16
+        edit(tmp_path / names[victim], RescaleIntercept=36000)
+    elif case == "fractional":
+        edit(tmp_path / names[victim], RescaleSlope=0.37, RescaleIntercept=-1000.25)
+    image, geometry = read_series(tmp_path)
+    assert image.GetPixelID() == (sitk.sitkInt16 if case == "int16" else sitk.sitkFloat32)
+    assert geometry["dtype"] == ("int16" if case == "int16" else "float32")
+    volume = sitk.GetArrayViewFromImage(image)
+    for k, name in enumerate(names):  # IM0001.. are in increasing z
+        ds = pydicom.dcmread(tmp_path / name)
+        assert geometry["slice_positions"][k] == pytest.approx(float(ds.ImagePositionPatient[2]), abs=1e-4)
+        hu = ds.pixel_array * float(ds.RescaleSlope) + float(ds.RescaleIntercept)  # float64 reference
+        np.testing.assert_array_equal(volume[k], hu.astype(np.float32))
+    if case.startswith("beyond"):
+        assert volume[victim].max() > np.iinfo(np.int16).max
+
+
 # --- robustness: naming, stray files, geometry from positions ------------------
 
 

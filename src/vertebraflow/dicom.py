@@ -323,9 +323,17 @@ def _order_and_check_stack(folder, files, normal, resample_uneven=False):
 
 
 def _read_pixels(files, rows, cols, slopes, intercepts):
-    """Decode every slice and apply its own rescale; int16 when exact, else float32."""
+    """Decode every slice and apply its own rescale; int16 when exact, else float32.
+
+    Why preallocated int16: a whole-spine series (512x512x600) is 300 MB as int16;
+    decoding into an int32 buffer and converting at the end held 900 MB at once.
+    Each slice is rescaled exactly (int32, one slice at a time) and stored as int16
+    while every value fits; the first slice that does not fit turns the buffer into
+    float32 once (what an integral rescale beyond int16 gave before).
+    """
     integral = all(float(v).is_integer() for v in slopes + intercepts)
-    volume = np.empty((len(files), rows, cols), dtype=np.int32 if integral else np.float32)
+    volume = np.empty((len(files), rows, cols), dtype=np.int16 if integral else np.float32)
+    small = np.iinfo(np.int16)
     for z, (path, _) in enumerate(files):
         try:
             ds = pydicom.dcmread(path)
@@ -337,13 +345,12 @@ def _read_pixels(files, rows, cols, slopes, intercepts):
         if stored.shape != (rows, cols):
             raise DicomError(f"{path}: pixel array shape {stored.shape}, expected {(rows, cols)}")
         if integral:
-            volume[z] = stored.astype(np.int32) * int(slopes[z]) + int(intercepts[z])
+            hu = stored.astype(np.int32) * int(slopes[z]) + int(intercepts[z])
+            if volume.dtype == np.int16 and not (small.min <= hu.min() and hu.max() <= small.max):
+                volume = volume.astype(np.float32)
+            volume[z] = hu
         else:
             volume[z] = stored * slopes[z] + intercepts[z]
-    if integral:
-        info = np.iinfo(np.int16)
-        fits = info.min <= volume.min() and volume.max() <= info.max
-        volume = volume.astype(np.int16 if fits else np.float32)
     return volume
 
 
