@@ -19,8 +19,9 @@ components, orientation), then MeshLab's topology-preserving collapse goes to th
 target. On the 150k-face L3 surface the whole call takes ~0.35-0.43 s of CPU (wall the
 same on a quiet machine) instead of ~2.5 s for MeshLab alone and ~1.2 s with the
 previous ``vtkDecimatePro`` first stage; Hausdorff max/mean 1.14/0.14 mm vs MeshLab
-alone's 1.38/0.15 mm. On the workflow's meshes ~0.12 s instead of ~0.55 s, means within
-0.02 mm of MeshLab alone's (benchmarks/bench_decimate.py). fast-simplification alone,
+alone's 1.38/0.15 mm. On the workflow's 40-47k-face meshes ~0.12-0.14 s of CPU (L2,
+through the retry below, ~0.33 s) instead of ~0.5-0.7 s, Hausdorff means within 0.03 mm
+of MeshLab alone's (benchmarks/bench_decimate.py). fast-simplification alone,
 straight to the target, is not used: it can miss the exact face count and leave
 non-manifold edges at a few hundred vertices (workflow L2). Its intermediate can be
 broken too (L2, genus 2: a pinched handle at 4000 and 8000 faces, fine at 10000+), so a
