@@ -1,15 +1,18 @@
 """Marching cubes: our surface.marching_cubes vs a bare vtkFlyingEdges3D call, side by side.
 
 Issue 5 asks for ours within 1.5x of a bare flying-edges extraction on the same
-volume. Ours also smooths (windowed sinc), maps to patient mm and checks orientation,
-so both figures are printed: contour only and the whole call. Timings are printed,
-never asserted.
+volume.  The bare call gets its uint8 mask array ready-made (outside the timing), as
+ours gets a ready SimpleITK mask; both use VTK's STDThread backend.  Ours also crops,
+removes specks/cavities, maps to patient mm and orients; the default call smooths
+(windowed sinc) too, so both figures are printed.  The three calls are interleaved in
+every repeat so load changes hit them alike; medians are printed, never asserted.
 
-    .venv/bin/python benchmarks/bench_marching_cubes.py [--repeat 5]
+    .venv/bin/python benchmarks/bench_marching_cubes.py [--repeat 7]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -18,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import SimpleITK as sitk
 from vtkmodules.util.numpy_support import numpy_to_vtk
-from vtkmodules.vtkCommonCore import vtkSMPTools
 from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkFiltersCore import vtkFlyingEdges3D
 
@@ -26,50 +28,60 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.dicom import read_series  # noqa: E402
-from vertebraflow.surface import marching_cubes  # noqa: E402
+from vertebraflow.surface import enable_vtk_threads, marching_cubes  # noqa: E402
 
 
 def bare_flying_edges(arr, level):
+    """Just the contour: wrap the array (no copy) and run vtkFlyingEdges3D."""
     img = vtkImageData()
     img.SetDimensions(arr.shape[2], arr.shape[1], arr.shape[0])
-    img.GetPointData().SetScalars(numpy_to_vtk(arr.ravel(), deep=True))
+    img.GetPointData().SetScalars(numpy_to_vtk(arr.reshape(-1), deep=False))
     fe = vtkFlyingEdges3D()
     fe.SetInputData(img)
     fe.SetValue(0, level)
     fe.ComputeNormalsOff()
+    fe.ComputeGradientsOff()
+    fe.ComputeScalarsOff()
     fe.Update()
     return fe.GetOutput().GetNumberOfCells()
 
 
-def timed(fn, repeat):
-    out, times = None, []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
-    vtkSMPTools().SetBackend("STDThread")
+    enable_vtk_threads()
     ct, _ = read_series(REPO / "data/ct/thoracic_ct_dicom")
     # the thoracic series repeated to 95 slices: the paper's L3 case is 512x512x95
     arr = np.concatenate([sitk.GetArrayFromImage(ct)] * 5)[:95]
     big = sitk.GetImageFromArray(arr)
     big.SetSpacing(ct.GetSpacing())
     mask = sitk.Cast(big > 200, sitk.sitkUInt8)
-    marr = sitk.GetArrayFromImage(mask)
-    print(f"# volume {arr.shape[::-1]}, bone mask {int(marr.sum())} voxels; median of {args.repeat}")
-    t_bare, n_bare = timed(lambda: bare_flying_edges(marr.astype(np.float32), 0.5), args.repeat)
-    t_ours_raw, (v, f) = timed(lambda: marching_cubes(mask, smoothing_iterations=0), args.repeat)
-    t_ours, (v2, f2) = timed(lambda: marching_cubes(mask), args.repeat)
-    print("method\tseconds\tfaces\tratio_to_bare")
-    print(f"vtkFlyingEdges3D (bare, on the mask)\t{t_bare:.3f}\t{n_bare}\t1.00")
-    print(f"surface.marching_cubes, no smoothing\t{t_ours_raw:.3f}\t{len(f)}\t{t_ours_raw / t_bare:.2f}")
-    print(f"surface.marching_cubes, default smoothing\t{t_ours:.3f}\t{len(f2)}\t{t_ours / t_bare:.2f}")
+    marr = np.ascontiguousarray(sitk.GetArrayFromImage(mask))       # the bare call's input
+
+    calls = {
+        "vtkFlyingEdges3D (bare, on the mask)": lambda: bare_flying_edges(marr, 0.5),
+        "surface.marching_cubes, no smoothing": lambda: len(marching_cubes(mask, smoothing_iterations=0)[1]),
+        "surface.marching_cubes, default smoothing": lambda: len(marching_cubes(mask)[1]),
+    }
+    for fn in calls.values():                                         # warm-up (imports, caches)
+        fn()
+    times = {name: [] for name in calls}
+    faces = {}
+    load0 = os.getloadavg()
+    for _ in range(args.repeat):
+        for name, fn in calls.items():
+            t0 = time.perf_counter()
+            faces[name] = fn()
+            times[name].append(time.perf_counter() - t0)
+    load1 = os.getloadavg()
+    print(f"# volume {arr.shape[::-1]}, bone mask {int(marr.sum())} voxels; median of {args.repeat}, "
+          f"interleaved; {os.cpu_count()} cores, load average {load0[0]:.2f} -> {load1[0]:.2f}")
+    bare = statistics.median(times[next(iter(calls))])
+    print("method\tseconds\tmin_s\tmax_s\tfaces\tratio_to_bare")
+    for name in calls:
+        t = statistics.median(times[name])
+        print(f"{name}\t{t:.3f}\t{min(times[name]):.3f}\t{max(times[name]):.3f}\t{faces[name]}\t{t / bare:.2f}")
 
 
 if __name__ == "__main__":

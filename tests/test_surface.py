@@ -348,3 +348,149 @@ def test_surface_stats(l3_3mm):
     assert stats["mask_volume_mm3"] == pytest.approx(voxel_volume(l3_3mm))
     assert abs(stats["volume_error_pct"]) < 5
     assert stats["watertight"] and stats["genus"] == 1
+
+
+# ------------------------------------------------- specks, cavities, previous implementation
+def reference_remove_specks(padded, min_voxels):
+    """The previous implementation: scipy.ndimage.label over the whole padded box."""
+    padded = padded.astype(bool)
+    lab, n = ndimage.label(padded)                       # 6-connected islands
+    if n > 1:
+        sizes = np.bincount(lab.ravel())
+        sizes[0] = 0
+        keep = sizes >= min_voxels
+        keep[np.argmax(sizes)] = True
+        keep[0] = False
+        padded = keep[lab]
+    bg, n = ndimage.label(~padded, structure=np.ones((3, 3, 3), dtype=bool))   # 26-connected
+    if n > 1:
+        sizes = np.bincount(bg.ravel())
+        fill = sizes < min_voxels
+        fill[0] = False
+        fill[bg[0, 0, 0]] = False
+        padded = padded | fill[bg]
+    return padded
+
+
+def reference_marching_cubes(mask, smoothing_iterations=surface.DEFAULT_SMOOTHING_ITERATIONS,
+                             passband=surface.DEFAULT_PASSBAND, min_component_voxels=surface.DEFAULT_MIN_COMPONENT_VOXELS):
+    """The previous implementation of surface.marching_cubes, step by step."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkFiltersCore import vtkWindowedSincPolyDataFilter
+    from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
+
+    inside = sitk.GetArrayFromImage(mask) != 0
+    z, y, x = np.nonzero(inside)
+    lo = np.array([z.min(), y.min(), x.min()])
+    hi = np.array([z.max(), y.max(), x.max()]) + 1
+    sub = np.pad(inside[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], 1)
+    if min_component_voxels > 1:
+        sub = reference_remove_specks(sub, min_component_voxels)
+    sub = sub.astype(np.uint8)
+    img = vtkImageData()
+    img.SetDimensions(sub.shape[2], sub.shape[1], sub.shape[0])
+    img.SetOrigin(*(lo[::-1].astype(float) - 1.0))
+    img.GetPointData().SetScalars(numpy_to_vtk(sub.ravel(), deep=True))
+    fe = vtkDiscreteFlyingEdges3D()
+    fe.SetInputData(img)
+    fe.SetValue(0, 1)
+    fe.ComputeNormalsOff()
+    fe.ComputeGradientsOff()
+    fe.ComputeScalarsOff()
+    fe.Update()
+    v, f = mesh.from_polydata(fe.GetOutput())
+    if smoothing_iterations:
+        sm = vtkWindowedSincPolyDataFilter()
+        sm.SetInputData(mesh.to_polydata(v, f))
+        sm.SetNumberOfIterations(smoothing_iterations)
+        sm.SetPassBand(passband)
+        sm.BoundarySmoothingOff()
+        sm.FeatureEdgeSmoothingOff()
+        sm.NonManifoldSmoothingOn()                      # Slicer's setting
+        sm.NormalizeCoordinatesOn()
+        sm.Update()
+        v, f = mesh.from_polydata(sm.GetOutput())
+    v = index_to_point(mask, v)
+    return v, mesh.orient_outward(v, f)
+
+
+def noisy_mask(rng, shape, density):
+    return np.pad((rng.random(shape) < density).astype(np.uint8), 1)
+
+
+def test_remove_specks_matches_full_volume_labelling():
+    """Run labelling = scipy.ndimage.label (6 / 26) on noise full of islands and cavities."""
+    rng = np.random.default_rng(7)
+    n_changed = 0
+    for trial in range(40):
+        a = noisy_mask(rng, tuple(rng.integers(2, 22, size=3)), rng.uniform(0.1, 0.9))
+        for m in (2, 5, 10, 27, 80):
+            ref = reference_remove_specks(a, m)
+            got = surface._remove_specks(a.copy(), m)
+            assert got.dtype == np.uint8
+            assert np.array_equal(got.astype(bool), ref), (trial, m)
+            n_changed += int((ref != a.astype(bool)).sum())
+    assert n_changed > 1000                              # the noise really had specks and cavities
+
+
+def test_remove_specks_cavity_with_speck_inside():
+    """A dropped speck inside a cavity counts as cavity (dropped first, then filled)."""
+    a = np.zeros((13, 13, 13), np.uint8)
+    a[1:12, 1:12, 1:12] = 1
+    a[4:9, 4:9, 4:9] = 0                                 # 125-voxel cavity ...
+    a[6, 6, 6] = 1                                       # ... holding a one-voxel speck
+    for m in (10, 125, 126):
+        assert np.array_equal(surface._remove_specks(a.copy(), m).astype(bool), reference_remove_specks(a, m))
+    assert surface._remove_specks(a.copy(), 126)[4:9, 4:9, 4:9].all()      # 124 + 1 < 126: filled
+    assert not surface._remove_specks(a.copy(), 125)[4:9, 4:9, 4:9].any()  # speck gone, cavity kept
+
+
+def test_two_big_components_and_a_big_cavity_are_kept():
+    a = np.zeros((20, 30, 20), np.uint8)
+    a[3:10, 3:10, 3:10] = 1                              # 343-voxel cube
+    a[3:9, 14:27, 4:16] = 1                              # second block, with ...
+    a[5:7, 17:22, 7:12] = 0                              # ... a 50-voxel cavity
+    a[12, 12, 12] = 1                                    # speck
+    v, f = surface.marching_cubes(sitk.GetImageFromArray(a), smoothing_iterations=0)
+    check_closed(v, f, components=3)                     # two outer shells + the cavity shell
+    assert mesh.signed_volume(v, f) == pytest.approx(343 + 6 * 13 * 12 - 50, rel=0.03)
+
+
+def test_contour_of_noise_is_manifold():
+    """Binary flying edges gives a closed 2-manifold even on noise (why non-manifold
+    smoothing can stay off)."""
+    a = noisy_mask(np.random.default_rng(3), (18, 16, 14), 0.45)
+    v, f = surface.marching_cubes(sitk.GetImageFromArray(a), smoothing_iterations=0, min_component_voxels=0)
+    t = mesh.topology(v, f)
+    assert t["non_manifold_edges"] == 0 and t["non_manifold_vertices"] == 0 and t["boundary_edges"] == 0, t
+    assert mesh.is_watertight(f) and mesh.is_consistently_oriented(f)
+    assert t["components"] > 10
+
+
+@pytest.mark.parametrize("smoothing_iterations", [0, surface.DEFAULT_SMOOTHING_ITERATIONS])
+def test_same_geometry_as_previous_implementation(l3_3mm, smoothing_iterations):
+    ct_like = ellipsoid_mask()
+    for mask in (l3_3mm, resample_nn(l3_3mm, 1.0), ct_like):
+        v_ref, f_ref = reference_marching_cubes(mask, smoothing_iterations)
+        v, f = surface.marching_cubes(mask, smoothing_iterations)
+        assert np.array_equal(f, f_ref)
+        assert np.allclose(v, v_ref, rtol=0, atol=1e-9), np.abs(v - v_ref).max()
+
+
+def test_same_geometry_as_previous_implementation_on_noise():
+    """Noise with specks and cavities, in a rotated anisotropic grid: same vertices and faces."""
+    rng = np.random.default_rng(11)
+    a = np.zeros((30, 34, 28), np.uint8)
+    a[4:26, 5:30, 4:24] = 1
+    a |= (rng.random(a.shape) < 0.08).astype(np.uint8)    # islands outside
+    a &= (rng.random(a.shape) > 0.08).astype(np.uint8)    # cavities inside
+    img = sitk.GetImageFromArray(a)
+    img.SetSpacing((0.8, 1.1, 2.0))
+    img.SetDirection(tuple((rot_z(30) @ np.diag([-1.0, 1.0, 1.0])).ravel()))
+    for it in (0, 5):
+        v_ref, f_ref = reference_marching_cubes(img, it)
+        v, f = surface.marching_cubes(img, it)
+        assert np.array_equal(f, f_ref)
+        assert np.allclose(v, v_ref, rtol=0, atol=1e-9)
+    assert mesh.topology(v, f)["components"] > 1         # kept islands and cavities >= 10 voxels

@@ -3,15 +3,18 @@
 Modelled on 3D Slicer's ``vtkBinaryLabelmapToClosedSurfaceConversionRule``:
 
 1. the mask is cropped to its bounding box and padded with one voxel of zeros on every
-   side, so a mask touching the image border still gives a closed surface;
+   side (one uint8 copy of the box), so a mask touching the image border still gives a
+   closed surface; 6-connected islands and enclosed 26-connected cavities below a size
+   are dropped / filled first (labelled on x-runs, see :func:`_remove_specks`);
 2. ``vtkDiscreteFlyingEdges3D`` extracts the label boundary in *index* space
-   (origin 0, spacing 1, identity direction);
+   (origin at the box corner's image index, spacing 1, identity direction);
 3. ``vtkWindowedSincPolyDataFilter`` (NormalizeCoordinates on, boundary and feature-edge
-   smoothing off, non-manifold smoothing on) removes the voxel staircase;
+   smoothing off) removes the voxel staircase; Slicer's non-manifold smoothing has
+   nothing to act on here (the contour is manifold) and is left off because it is slow;
 4. vertices are mapped with the image's own index -> physical transform
    ``physical = origin + D @ (spacing * index)``, the faces are flipped if that map is
-   orientation-reversing (or the mesh otherwise comes out inside-out), and outward
-   area-weighted vertex normals are computed in physical space.
+   orientation-reversing (the case table's own orientation is asked once of a one-voxel
+   mask), and outward area-weighted vertex normals are computed in physical space.
 
 Running VTK in index space and applying the full affine map ourselves places the mesh
 exactly for any origin, spacing and direction (including reflections) without relying
@@ -22,6 +25,7 @@ physical space, also for anisotropic voxels (checked: 1e-14 mm apart).
 """
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -70,7 +74,16 @@ def index_to_physical_matrix(image):
 def index_to_physical(image, index):
     """Vectorised ``TransformContinuousIndexToPhysicalPoint``: (N,3) (i,j,k) index -> (N,3) mm."""
     origin, a = index_to_physical_matrix(image)
-    return origin + np.asarray(index, dtype=np.float64) @ a.T
+    index = np.asarray(index)
+    if np.count_nonzero(a - np.diag(np.diagonal(a))) == 0:
+        # axis-aligned (the usual CT case): one multiply, float32 input promoted exactly
+        out = np.multiply(index, np.diagonal(a), dtype=np.float64)
+    else:
+        # einsum, not ``@``: the (N,3)x(3,3) BLAS call took 0.3-0.6 s for 0.7 M points on
+        # a loaded machine (BLAS threads), einsum 0.02 s
+        out = np.einsum("nj,ij->ni", index.astype(np.float64), a)
+    out += origin
+    return out
 
 
 def physical_to_index(image, points):
@@ -81,42 +94,205 @@ def physical_to_index(image, points):
 
 def _mask_array(mask_image, label=None):
     """Boolean (z, y, x) array of the inside voxels."""
-    import SimpleITK as sitk
+    _check_mask(mask_image)
+    arr = _array_view(mask_image)
+    return (arr == label) if label is not None else (arr != 0)
 
+
+def _check_mask(mask_image):
     if mask_image.GetDimension() != 3:
         raise ValueError(f"need a 3-D mask, got dimension {mask_image.GetDimension()}")
     if mask_image.GetNumberOfComponentsPerPixel() != 1:
         raise ValueError("need a scalar mask image")
-    arr = sitk.GetArrayViewFromImage(mask_image)
-    return (arr == label) if label is not None else (arr != 0)
+
+
+def _array_view(mask_image):
+    import SimpleITK as sitk
+
+    return sitk.GetArrayViewFromImage(mask_image)
+
+
+def _padded_crop(mask_image, label=None):
+    """uint8 0/1 (z, y, x) copy of the mask's bounding box with one zero voxel each side.
+
+    Returns ``(padded, lo)`` with ``lo`` the (z, y, x) image index of the box corner, or
+    ``(None, None)`` for an empty mask.  The bounding box is found on the (small)
+    projections first, so only the box itself is compared and copied: one uint8 volume,
+    no full-size boolean temporary.
+    """
+    _check_mask(mask_image)
+    arr = _array_view(mask_image)
+    test = arr if label is None else (arr == label)
+    # max is a faster "any" for unsigned / bool voxels
+    hit = np.max if test.dtype.kind in "ub" else np.any
+    zs = np.flatnonzero(hit(test.reshape(test.shape[0], -1), axis=1))
+    if len(zs) == 0:
+        return None, None
+    plane = hit(test[zs[0]:zs[-1] + 1], axis=0)
+    ys = np.flatnonzero(hit(plane, axis=1))
+    xs = np.flatnonzero(hit(plane, axis=0))
+    lo = np.array([zs[0], ys[0], xs[0]])
+    hi = np.array([zs[-1], ys[-1], xs[-1]]) + 1
+    padded = np.zeros(tuple(hi - lo + 2), dtype=np.uint8)
+    inner = padded.view(np.bool_)[1:-1, 1:-1, 1:-1]
+    crop = arr[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    if label is None:
+        np.not_equal(crop, 0, out=inner)
+    else:
+        np.equal(crop, label, out=inner)
+    return padded, lo
+
+
+# Connected components on x-runs.  scipy.ndimage.label / sitk.ConnectedComponent scan and
+# write every voxel of the box (0.3 s / 0.06-0.12 s on the 14.5 M voxel benchmark box,
+# as long as the contour itself); a bone mask has ~10^5 runs, so labelling the runs
+# (scipy.sparse.csgraph on run-overlap edges) costs a few tens of ms.  Written by hand
+# because no installed library labels a run-length image.
+
+def _runs(flat):
+    """(start, end) flat indices (end exclusive) of the runs of ones of a 0/1 uint8 array.
+
+    The array's zero padding makes every run lie inside one x row.
+    """
+    t = np.flatnonzero(flat[1:] != flat[:-1])
+    return t[0::2] + 1, t[1::2] + 1
+
+
+def _overlap_pairs(a0, a1, b0, b1):
+    """All (i, j) with [a0[i], a1[i]) overlapping [b0[j], b1[j]); the b intervals sorted, disjoint."""
+    lo = np.searchsorted(b1, a0, side="right")
+    n = np.maximum(np.searchsorted(b0, a1, side="left") - lo, 0)
+    i = np.repeat(np.arange(len(a0)), n)
+    first = np.repeat(lo - (np.cumsum(n) - n), n)
+    return i, first + np.arange(len(i))
+
+
+def _components(n_nodes, pairs):
+    """Connected-component label per node (labels in order of each component's first node)."""
+    from scipy.sparse import coo_array
+    from scipy.sparse.csgraph import connected_components
+
+    i = np.concatenate([p[0] for p in pairs])
+    j = np.concatenate([p[1] for p in pairs])
+    g = coo_array((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n_nodes, n_nodes))
+    return connected_components(g, directed=False)[1]
+
+
+def _set_intervals(flat, start, end, value):
+    """``flat[start[k]:end[k]] = value`` for all k, vectorised."""
+    n = end - start
+    idx = np.repeat(start - (np.cumsum(n) - n), n) + np.arange(n.sum())
+    flat[idx] = value
 
 
 def _remove_specks(padded, min_voxels):
     """Drop 6-connected islands and fill enclosed 26-connected cavities below ``min_voxels``.
 
-    The largest island is always kept.  ``padded`` has a zero border, so background
-    touching it is the outside, never a cavity.
+    ``padded`` is a 0/1 uint8 (z, y, x) array with a zero border, changed in place and
+    returned.  The largest island is always kept; cavities are counted after the
+    islands are dropped (a dropped speck inside a cavity is cavity).  Same result as
+    ``scipy.ndimage.label`` with 6-connectivity on the mask, then with 26-connectivity
+    on the background (tested).
     """
-    from scipy import ndimage
-
-    lab, n = ndimage.label(padded)          # 6-connectivity: what the contour separates
-    if n > 1:
-        sizes = np.bincount(lab.ravel())
-        sizes[0] = 0
+    nz, ny, nx = padded.shape
+    flat = padded.reshape(-1)
+    s, e = _runs(flat)
+    if len(s) == 0:
+        return padded
+    # islands: runs in rows (y+1) and (z+1) sharing an x are 6-neighbours
+    pairs = [_overlap_pairs(s + d, e + d, s, e) for d in (nx, nx * ny)]
+    lab = _components(len(s), pairs)
+    sizes = np.bincount(lab, weights=e - s)
+    if len(sizes) > 1:
         keep = sizes >= min_voxels
         keep[np.argmax(sizes)] = True
-        keep[0] = False
-        padded = keep[lab]
-    bg, n = ndimage.label(~padded, structure=np.ones((3, 3, 3), dtype=bool))
-    if n > 1:
-        sizes = np.bincount(bg.ravel())
-        outside = bg[0, 0, 0]
-        fill = (sizes < min_voxels)
-        fill[0] = False
-        fill[outside] = False
-        if fill.any():
-            padded = padded | fill[bg]
+        drop = ~keep[lab]
+        if drop.any():
+            _set_intervals(flat, s[drop], e[drop], 0)
+            s, e = s[~drop], e[~drop]
+    # cavities: the gaps between consecutive runs of one row are the only background
+    # that can be enclosed (row ends touch the zero border = outside).  A gap touches
+    # the background of a 26-neighbour row where [start-1, end+1) is not all island:
+    # that row's outside part (before its first / after its last run) or another gap.
+    row = s // nx
+    inner = np.flatnonzero(row[1:] == row[:-1])
+    g0, g1 = e[inner], s[inner + 1]
+    if len(g0) == 0:
+        return padded
+    nrows = nz * ny
+    first = np.arange(nrows) * nx + nx           # empty row: all outside
+    last = np.arange(nrows) * nx
+    r_start = np.r_[True, row[1:] != row[:-1]]
+    r_end = np.r_[row[1:] != row[:-1], True]
+    first[row[r_start]] = s[r_start]
+    last[row[r_end]] = e[r_end]
+    shifts = [(dz * ny + dy, (dz * ny + dy) * nx) for dz in (-1, 0, 1) for dy in (-1, 0, 1)
+              if dz or dy]
+    grow = g0 // nx
+    # A gap touching the outside, or as long as min_voxels, is in a component that is
+    # never filled: those all become one "keep" node, and only the others need a graph.
+    big = (g1 - g0) >= min_voxels
+    for dr, d in shifts:
+        r = grow + dr
+        big |= (g0 + d - 1 < first[r]) | (g1 + d + 1 > last[r])
+    cand = np.flatnonzero(~big)
+    if len(cand) == 0:
+        return padded
+    pos = np.full(len(g0), len(cand))              # node of each gap; big gaps -> keep node
+    pos[cand] = np.arange(len(cand))
+    c0, c1 = g0[cand], g1[cand]
+    pairs = [(i, pos[j]) for i, j in (_overlap_pairs(c0 + d - 1, c1 + d + 1, g0, g1) for _, d in shifts)]
+    lab = _components(len(cand) + 1, pairs)
+    sizes = np.bincount(lab, weights=np.r_[c1 - c0, 0])
+    fill = sizes < min_voxels
+    fill[lab[-1]] = False
+    fill = fill[lab[:-1]]
+    if fill.any():
+        _set_intervals(flat, c0[fill], c1[fill], 1)
     return padded
+
+
+@functools.lru_cache(maxsize=None)
+def _contour_faces_outward() -> bool:
+    """Whether vtkDiscreteFlyingEdges3D's triangles are counter-clockwise seen from outside.
+
+    Asked once of a one-voxel mask (8 triangles) instead of summing the signed volume of
+    every mesh: the case table orients all cubes alike (the tests check consistency and
+    a positive volume for every mask and direction matrix).
+    """
+    a = np.zeros((3, 3, 3), dtype=np.uint8)
+    a[1, 1, 1] = 1
+    vertices, faces = _from_contour(_discrete_flying_edges(a, (0.0, 0.0, 0.0)))
+    return _mesh.signed_volume(vertices, faces) > 0
+
+
+def _discrete_flying_edges(padded, origin):
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
+
+    img = vtkImageData()
+    img.SetDimensions(padded.shape[2], padded.shape[1], padded.shape[0])   # x fastest = C order
+    img.SetSpacing(1.0, 1.0, 1.0)
+    img.SetOrigin(*origin)
+    img.GetPointData().SetScalars(numpy_to_vtk(padded.reshape(-1), deep=False))  # no copy
+    fe = vtkDiscreteFlyingEdges3D()
+    fe.SetInputData(img)
+    fe.SetValue(0, 1)
+    fe.ComputeNormalsOff()
+    fe.ComputeGradientsOff()
+    fe.ComputeScalarsOff()
+    fe.Update()
+    return fe.GetOutput()
+
+
+def _from_contour(pd):
+    """(float32 points, int64 triangles) of a flying-edges output, without copies."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    points = vtk_to_numpy(pd.GetPoints().GetData())
+    faces = vtk_to_numpy(pd.GetPolys().GetConnectivityArray()).reshape(-1, 3)
+    return points, faces
 
 
 def marching_cubes(
@@ -159,70 +335,53 @@ def marching_cubes(
     faces : (M, 3) int64, counter-clockwise seen from outside (positive signed volume)
     normals : (N, 3) float64, only if ``return_normals``
     """
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+    from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
+    from vtkmodules.vtkCommonDataModel import vtkPolyData
     from vtkmodules.vtkFiltersCore import vtkWindowedSincPolyDataFilter
-    from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
 
     if threads is not False:
         enable_vtk_threads(threads)
-    inside = _mask_array(mask_image, label)
-    if not inside.any():
-        raise ValueError("mask is empty: no surface to extract")
-
     # Crop to the bounding box and pad one zero voxel each side (closes border contacts).
-    lo, hi = [], []
-    for ax in range(3):
-        nz = np.flatnonzero(inside.any(axis=tuple(a for a in range(3) if a != ax)))
-        lo.append(nz[0])
-        hi.append(nz[-1] + 1)
-    lo, hi = np.array(lo), np.array(hi)                      # (z, y, x)
-    sub = np.zeros(tuple(hi - lo + 2), dtype=bool)
-    sub[1:-1, 1:-1, 1:-1] = inside[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    padded, lo = _padded_crop(mask_image, label)
+    if padded is None:
+        raise ValueError("mask is empty: no surface to extract")
     if min_component_voxels and min_component_voxels > 1:
-        sub = _remove_specks(sub, int(min_component_voxels))
-    sub = sub.view(np.uint8)
+        _remove_specks(padded, int(min_component_voxels))
 
-    img = vtkImageData()
-    img.SetDimensions(sub.shape[2], sub.shape[1], sub.shape[0])   # x fastest = C order
-    img.SetSpacing(1.0, 1.0, 1.0)
-    img.SetOrigin(*(lo[::-1].astype(np.float64) - 1.0))          # point (i,j,k) = image index
-    img.GetPointData().SetScalars(numpy_to_vtk(sub.ravel(), deep=True))
-
-    fe = vtkDiscreteFlyingEdges3D()
-    fe.SetInputData(img)
-    fe.SetValue(0, 1)
-    fe.ComputeNormalsOff()
-    fe.ComputeGradientsOff()
-    fe.ComputeScalarsOff()
-    fe.Update()
-    contour = fe.GetOutput()
-
-    # Flying edges emits float32 points; smooth in float64 so vertices are not quantised.
-    pts = vtkPoints()
-    pts.SetData(numpy_to_vtk(vtk_to_numpy(contour.GetPoints().GetData()).astype(np.float64), deep=True))
-    pd = vtkPolyData()
-    pd.SetPoints(pts)
-    pd.SetPolys(contour.GetPolys())
+    # point (i, j, k) of the VTK image = image index (i, j, k)
+    contour = _discrete_flying_edges(padded, tuple(lo[::-1].astype(np.float64) - 1.0))
+    points, faces = _from_contour(contour)
 
     if smoothing_iterations and smoothing_iterations > 0:
+        # Flying edges emits float32 points; smooth in float64 so vertices are not quantised.
+        pts64 = points.astype(np.float64)
+        pts = vtkPoints()
+        pts.SetData(numpy_to_vtk(pts64, deep=False))
+        pd = vtkPolyData()
+        pd.SetPoints(pts)
+        pd.SetPolys(contour.GetPolys())
         sm = vtkWindowedSincPolyDataFilter()
         sm.SetInputData(pd)
         sm.SetNumberOfIterations(int(smoothing_iterations))
         sm.SetPassBand(float(passband))
         sm.BoundarySmoothingOff()
         sm.FeatureEdgeSmoothingOff()
-        sm.NonManifoldSmoothingOn()
+        # The contour of a binary mask is manifold (tested), so there is no non-manifold
+        # vertex for Slicer's NonManifoldSmoothingOn to act on; off, VTK takes a path
+        # 2.3x faster with the same vertices (1e-13 apart, tested).
+        sm.NonManifoldSmoothingOff()
         sm.NormalizeCoordinatesOn()
         sm.Update()
-        pd = sm.GetOutput()
+        points, faces = _from_contour(sm.GetOutput())
 
-    vertices_ijk, faces = _mesh.from_polydata(pd)
-    vertices = index_to_physical(mask_image, vertices_ijk)
+    vertices = index_to_physical(mask_image, points)
     # The contour's orientation is consistent; a reflecting direction matrix (det < 0)
-    # or the case table's convention can make it inward, which the volume sign tells.
-    faces = _mesh.orient_outward(vertices, faces)
+    # or the case table's convention can make it inward.
+    _, a = index_to_physical_matrix(mask_image)
+    if (np.linalg.det(a) > 0) != _contour_faces_outward():
+        faces = faces[:, ::-1]
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
     if return_normals:
         return vertices, faces, _mesh.vertex_normals(vertices, faces)
     return vertices, faces
