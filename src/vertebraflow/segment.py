@@ -13,9 +13,10 @@ mm are LPS patient coordinates, as DICOM and SimpleITK use them.
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import SimpleITK as sitk
-from scipy import ndimage as ndi
+
+# pandas and scipy.ndimage (~0.2 s each to import) are imported by the functions that
+# use them, not here: the roi job imports this module for cropping only.
 
 __all__ = [
     "SegmentationError",
@@ -515,6 +516,8 @@ def area_per_slice(mask_img):
         Columns ``slice_index``, ``z_mm`` (patient z of the slice's first voxel),
         ``area_px``, ``area_mm2`` (= area_px * dx * dy).
     """
+    import pandas as pd
+
     arr = _as_mask_array(mask_img)
     dx, dy = mask_img.GetSpacing()[:2]
     px = arr.reshape(arr.shape[0], -1).sum(axis=1).astype(np.int64)
@@ -631,6 +634,8 @@ _CONN26 = np.ones((3, 3, 3), dtype=bool)
 
 
 def _components(x):
+    from scipy import ndimage as ndi
+
     labels, n = ndi.label(x, structure=_CONN26)
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     sizes[0] = 0
@@ -658,6 +663,8 @@ def _fill_planes(x, axes=(0, 1, 2), hu=None, min_hu=None):
     where the neural arch is closed, and a calcified aortic wall can ring the
     lumen (blood ~40 HU); cancellous bone (~100-200 HU) is filled.
     """
+    from scipy import ndimage as ndi
+
     out = x.copy()
     gate = hu is not None and min_hu is not None
     for axis in axes:
@@ -680,6 +687,8 @@ def _fill_planes(x, axes=(0, 1, 2), hu=None, min_hu=None):
 
 def _solidify(x, closing_mm, spacing, hu=None, min_hu=None):
     """Closing, 3D hole filling, then 2D hole filling in the three orthogonal planes."""
+    from scipy import ndimage as ndi
+
     closed = _close(x, closing_mm, spacing)
     if hu is not None and min_hu is not None:
         closed = x | (closed & (hu >= min_hu))
@@ -769,6 +778,8 @@ def isolate_vertebra(mask, label_region=None, *, image=None, fill_min_hu=None, m
     lateral of the midline (rib necks) 142 -> 10 kept; rib shafts all removed;
     spinous process, laminae and transverse processes kept.
     """
+    from scipy import ndimage as ndi
+
     m = _as_mask_array(mask).copy()
     spacing = _zyx_spacing(mask)
     voxel_mm3 = float(np.prod(spacing))
@@ -837,6 +848,8 @@ def _region_text(image):
 
 def _cut_at_thin_contacts(solid, cut_mm, regrow_mm, spacing, ref, seed_mm, min_voxels):
     """Keep the seed's object after splitting ``solid`` at contacts thinner than 2*cut_mm."""
+    from scipy import ndimage as ndi
+
     core = _erode(solid, cut_mm, spacing)
     core = _remove_small(core, min_voxels)
     if not core.any():  # everything thinner than the cut: nothing to split
