@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.dicom import read_series  # noqa: E402
+from vertebraflow import surface  # noqa: E402
 from vertebraflow.surface import enable_vtk_threads, marching_cubes  # noqa: E402
 
 
@@ -44,6 +45,23 @@ def bare_flying_edges(arr, level):
     fe.ComputeScalarsOff()
     fe.Update()
     return fe.GetOutput().GetNumberOfCells()
+
+
+def stages(mask):
+    """Where the unsmoothed call spends its time (the steps of surface.marching_cubes)."""
+    out = {}
+    t0 = time.perf_counter()
+    padded, lo = surface._padded_crop(mask)
+    t1 = time.perf_counter()
+    surface._remove_specks(padded, surface.DEFAULT_MIN_COMPONENT_VOXELS)
+    t2 = time.perf_counter()
+    contour = surface._discrete_flying_edges(padded, tuple(lo[::-1].astype(float) - 1.0))
+    t3 = time.perf_counter()
+    points, _ = surface._from_contour(contour)
+    surface.index_to_physical(mask, points)
+    t4 = time.perf_counter()
+    out["crop+pad"], out["specks+cavities"], out["flying edges"], out["to mm"] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
+    return out
 
 
 def main():
@@ -74,6 +92,7 @@ def main():
             t0 = time.perf_counter()
             faces[name] = fn()
             times[name].append(time.perf_counter() - t0)
+    parts = [stages(mask) for _ in range(args.repeat)]
     load1 = os.getloadavg()
     print(f"# volume {arr.shape[::-1]}, bone mask {int(marr.sum())} voxels; median of {args.repeat}, "
           f"interleaved; {os.cpu_count()} cores, load average {load0[0]:.2f} -> {load1[0]:.2f}")
@@ -82,6 +101,8 @@ def main():
     for name in calls:
         t = statistics.median(times[name])
         print(f"{name}\t{t:.3f}\t{min(times[name]):.3f}\t{max(times[name]):.3f}\t{faces[name]}\t{t / bare:.2f}")
+    print("# no-smoothing call by step (median s): " + ", ".join(
+        f"{k} {statistics.median(p[k] for p in parts):.3f}" for k in parts[0]))
 
 
 if __name__ == "__main__":

@@ -199,8 +199,13 @@ def _remove_specks(padded, min_voxels):
     s, e = _runs(flat)
     if len(s) == 0:
         return padded
-    # islands: runs in rows (y+1) and (z+1) sharing an x are 6-neighbours
-    pairs = [_overlap_pairs(s + d, e + d, s, e) for d in (nx, nx * ny)]
+    # islands: runs in rows (y+1) and (z+1) sharing an x are 6-neighbours.  Of two
+    # overlapping runs one contains the other's first voxel, so linking each run to the
+    # run holding the voxel next to its first one (both ways) spans all overlaps.
+    pairs = []
+    for d in (nx, -nx, nx * ny, -nx * ny):
+        i = np.flatnonzero(flat[s + d])
+        pairs.append((i, np.searchsorted(s, s[i] + d, side="right") - 1))
     lab = _components(len(s), pairs)
     sizes = np.bincount(lab, weights=e - s)
     if len(sizes) > 1:
