@@ -144,9 +144,10 @@ def _padded_crop(mask_image, label=None):
 
 
 # Connected components on x-runs.  scipy.ndimage.label / sitk.ConnectedComponent scan and
-# write every voxel of the box (0.3 s / 0.06-0.12 s on the 14.5 M voxel benchmark box,
-# as long as the contour itself); a bone mask has ~10^5 runs, so labelling the runs
-# (scipy.sparse.csgraph on run-overlap edges) costs a few tens of ms.  Written by hand
+# write every voxel of the box: on the 14.5 M voxel benchmark box islands + cavities took
+# 0.5 s with scipy (one sitk labelling alone 0.06-0.12 s, as long as the contour itself).
+# That bone mask has 9e4 runs and 6e4 gaps between runs, so labelling those
+# (scipy.sparse.csgraph on overlap edges) takes ~0.05 s for both.  Written by hand
 # because no installed library labels a run-length image.
 
 def _runs(flat):
