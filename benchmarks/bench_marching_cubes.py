@@ -79,6 +79,10 @@ def main():
 
     calls = {
         "vtkFlyingEdges3D (bare, on the mask)": lambda: bare_flying_edges(marr, 0.5),
+        # the bare call's work only: no speck/cavity removal (the workflow's masks are one
+        # island already), no smoothing; still cropped, closed at the border, in mm, oriented
+        "surface.marching_cubes, no smoothing, no speck removal": lambda: len(
+            marching_cubes(mask, smoothing_iterations=0, min_component_voxels=0)[1]),
         "surface.marching_cubes, no smoothing": lambda: len(marching_cubes(mask, smoothing_iterations=0)[1]),
         "surface.marching_cubes, default smoothing": lambda: len(marching_cubes(mask)[1]),
     }
