@@ -121,6 +121,12 @@ def l3_fine():
     return m, cdt.build_cdt(m)
 
 
+@pytest.fixture(scope="module")
+def l3_coarse():
+    m = label_mask(spacing=1.0)
+    return m, cdt.build_cdt(m)
+
+
 # ----------------------------------------------------------------------------- 1. cloud
 def test_index_to_physical_matches_simpleitk():
     img = rotated_image()
@@ -239,7 +245,7 @@ def test_l3_surface_closed_and_tets_valid(l3_fine):
     assert q["inverted"] == 0 == st["inverted"]
     assert q["volume_mm3"] == pytest.approx(mesh.signed_volume(sv, sf), rel=1e-6)
     assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
-    # quality guards (measured: min ~4 deg, p1 ~40 deg, per-tet-min p1 ~16 deg)
+    # quality guards (measured: min ~3.5 deg, p1 ~22 deg, per-tet-min p1 ~15.8 deg)
     assert q["min_dihedral_deg"] > 1.0
     assert q["p1_tet_min_dihedral_deg"] > 10.0
     for key in ("points", "faces", "vertices", "tetrahedra", "seconds_point_cloud", "seconds_surface",
@@ -274,6 +280,24 @@ def test_vtu_roundtrip(l3_fine, tmp_path):
     v, f = read_ply(tmp_path / "cdt_surface.ply")
     np.testing.assert_array_equal(f, r["surface_faces"])
     np.testing.assert_allclose(v, r["surface_vertices"])
+
+
+def test_l3_1mm_tets_valid_without_slivers(l3_coarse):
+    # On the 1 mm staircase cloud a point weight of 100 gave 0.1-0.5 deg slivers
+    # (real L3/L5); the grid-dependent default (10 here) keeps them away.
+    m, r = l3_coarse
+    st = r["stats"]
+    assert st["point_weight"] == 10.0 and st["poisson_depth"] == 7
+    assert mesh.is_closed_manifold(r["surface_vertices"], r["surface_faces"])
+    q = cdt.tet_quality(r["nodes"], r["tets"])
+    assert q["inverted"] == 0
+    assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
+    assert q["min_dihedral_deg"] > 1.0
+    assert q["p1_dihedral_deg"] > 10.0 and q["p1_tet_min_dihedral_deg"] > 10.0
+    # Only the mean: this smoothed label keeps a one-voxel process tip that depth 7
+    # rounds off by ~3.2 mm whatever the point weight (10, 30 or 100)
+    h = mesh.hausdorff((r["surface_vertices"], r["surface_faces"]), reference_surface(m))
+    assert h["mean"] < 0.1  # measured 0.063
 
 
 # ----------------------------------------------------------------------------- small units
@@ -325,8 +349,8 @@ def test_tetrahedralize_box_preserves_volume():
     assert mesh.signed_volume(bv, bf) == pytest.approx(240.0, rel=1e-9)
 
 
-def test_auto_poisson_depth_follows_voxel_size():
-    # finest cell 1.1 * extent / 2**depth must not exceed the voxel size
+def test_auto_poisson_depth_follows_cell_size():
+    # finest cell 1.1 * extent / 2**depth must not exceed the given length
     pts = np.array([[0.0, 0.0, 0.0], [93.0, 40.0, 20.0]])
     assert cdt.auto_poisson_depth(pts, 1.0) == 7   # 102.3 / 128 = 0.80 mm
     assert cdt.auto_poisson_depth(pts, 0.5) == 8   # 0.40 mm
@@ -335,9 +359,15 @@ def test_auto_poisson_depth_follows_voxel_size():
     assert cdt.auto_poisson_depth(pts, 0.75) == 8       # 136.4 cells
 
 
-def test_build_cdt_records_auto_depth(cyl, l3_fine):
+def test_build_cdt_depth_follows_edge_length_not_voxel(cyl, l3_fine):
+    # the depth comes from the remesh's target edge (1.2 mm by default), so a 0.5 mm
+    # mask of a ~95 mm vertebra gets depth 7 like a 1 mm one (the voxel's depth 8
+    # took ~3x as long for the same tets)
     m, _, r = cyl
-    assert r["stats"]["poisson_depth"] == cdt.auto_poisson_depth(r["points"], max(m.GetSpacing()))
-    assert l3_fine[1]["stats"]["poisson_depth"] == 8  # 0.5 mm mask of a ~95 mm vertebra
+    assert r["stats"]["poisson_depth"] == cdt.auto_poisson_depth(r["points"], 1.2)
+    assert l3_fine[1]["stats"]["poisson_depth"] == 7
+    # point weight: 100 on the fine grid (10 smoothed thin processes away), 10 on the
+    # cylinder's 1.2 mm slices
+    assert l3_fine[1]["stats"]["point_weight"] == 100.0 and r["stats"]["point_weight"] == 10.0
     # at the automatic depth the short remesh is used; a finer depth gets the long one
     assert r["stats"]["remesh_iterations"] == 3 == l3_fine[1]["stats"]["remesh_iterations"]

@@ -104,6 +104,12 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
     arr = sitk.GetArrayFromImage(mask_image) != 0  # (slices, rows, cols)
     if not arr.any():
         raise ValueError("empty mask: no contour points")
+    # Work on the mask's bounding box: everything outside it is background, so the
+    # contours, caps and (zero-padded) smoothing are identical, and dropping the
+    # segmentation ROI's margin saved ~0.07 s of 0.42 s on the 0.5 mm L3 mask.
+    box = ndimage.find_objects(arr.astype(np.uint8))[0]
+    arr = arr[box]
+    offset = np.array([box[2].start, box[1].start, box[0].start], dtype=np.float64)  # (col, row, slice)
     _, spacing, direction = _image_geometry(mask_image)
     if subdivide is None:
         subdivide = int(np.ceil(spacing[:2].max() / float(point_spacing_mm) - 1e-9))
@@ -156,7 +162,7 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
     n = -(grad_idx / spacing) @ direction.T
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     keep = norm[:, 0] > 1e-4 / spacing.max()  # drop the rare contour point with no direction
-    points = index_to_physical(index[keep], mask_image)
+    points = index_to_physical(index[keep] + offset, mask_image)
     return points, n[keep] / norm[keep]
 
 
@@ -185,9 +191,9 @@ def _compact(vertices, faces):
     return np.asarray(vertices)[used], inv.reshape(-1, 3).astype(np.int64)
 
 
-def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.0, max_surface_dist_mm=0.25,
-                             remesh_iterations=3, feature_deg=60.0, point_weight=10.0,
-                             samples_per_node=1.0, poisson_iters=4, threads=1, timings=None):
+def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.2, max_surface_dist_mm=0.25,
+                             remesh_iterations=3, checked_iterations=None, feature_deg=60.0, point_weight=100.0,
+                             samples_per_node=1.0, poisson_iters=2, poisson_full_depth=3, threads=1, timings=None):
     """Closed, manifold, outward triangle surface on an oriented point cloud.
 
     Parameters
@@ -199,22 +205,33 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
         ~0.85 mm for a 100 mm lumbar vertebra at 7. On the six real 1 mm masks
         (L1-L5, T12; benchmarks/bench_cdt.py) depth 7 keeps the CDT boundary within
         ~0.4-0.9 mm (symmetric Hausdorff) of the marching-cubes surface, like depth 9
-        (0.58-0.90 mm), while Poisson takes ~2 s instead of ~7-8 s (depth 8 is no
-        faster than 9 and outputs 4x the triangles, 260k on L3, which also makes the
-        remesh 4x slower). Consider 8 for grids much finer than 1 mm.
+        (0.58-0.90 mm), while Poisson takes ~1-2 s instead of ~7-8 s. Depth 8 is not
+        worth it on finer grids either: on the 0.5 mm L3 mask it took 5 s (depth 7:
+        1.1-1.5 s) and output 227k triangles instead of 56k, so the remesh took 6-8 s
+        instead of ~1 s, for a surface that is remeshed to 1 mm edges anyway.
     edge_length_mm : float
         Target edge length of the isotropic remesh. The remesh turns the Poisson output's
         irregular triangles into near-equilateral ones (a Delaunay-like surface),
-        which is what lets TetGen's quality refinement succeed quickly. 1 mm gives
-        ~30k faces on a lumbar vertebra; 0.75 mm doubles the faces and tets for
-        0.05 mm less surface error.
+        which is what lets TetGen's quality refinement succeed quickly. 1.2 mm gives
+        22-26k faces and 75-93k tets on L1-L5 (1 mm: 31-40k faces, 112-147k tets,
+        TetGen ~0.7 s slower) for the same worst boundary error (Hausdorff to the
+        marching-cubes surface, set by the Poisson depth) and ~0.01 mm more mean
+        error; 0.75 mm doubles the faces and tets of 1 mm for 0.05 mm less error.
     max_surface_dist_mm : float
         The remesh may not move the surface further than this from the Poisson
         surface (MeshLab's check; without it thin processes shrink by ~1 mm).
     remesh_iterations : int
         Isotropic remeshing iterations. 3 (was 10) on the depth-7 Poisson surface: the
         same boundary error and TetGen tet quality at about a third of the remesh
-        time; 1-2 leave worse triangles, which TetGen then spends longer refining.
+        time; 1-2 leave worse triangles, which TetGen then spends longer refining
+        (on 0.5 mm L3: 150k tets instead of 133k).
+    checked_iterations : int or None
+        How many of those iterations check ``max_surface_dist_mm`` (the rest run as a
+        second remesh without the check); None = all. The check is ~60% of the remesh
+        time, but checking only the first iteration (~0.2-0.3 s faster) let the 1.2 mm
+        remesh cut thin tips on the 0.5 mm masks (Hausdorff to the marching-cubes
+        surface 1.15-1.20 mm on L2/L4 instead of 0.62-0.69; 2 of 3: up to 1.20 mm);
+        with no check at all the 1 mm remesh left the 0.5 mm L3 boundary 1.35 mm off.
     feature_deg : float
         Crease angle the remesh preserves. The Poisson surface has no true creases;
         MeshLab's default 30 deg froze a few slivers (min angle 0.5 deg), 60 deg
@@ -223,13 +240,21 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
         Screened-Poisson interpolation weight (higher pulls the surface onto the
         points). MeshLab's default 4 and ``samples_per_node`` 1.5 round off thin
         process tips; 10 and 1.0 halved the worst cloud-to-surface distance on L3.
+        At depth 7 on 0.5 mm masks 10 still lost thin processes (boundary 4.3 mm
+        from the marching-cubes surface on L2, 2.2 mm on the tests' L3 mask);
+        100 gave 0.5-0.9 mm there (see :func:`build_cdt` for the grid-dependent
+        default).
     samples_per_node : float
         Minimum samples per octree node (lower lets the octree refine on sparse
         thin features).
     poisson_iters : int
         Gauss-Seidel relaxations per octree level of the Poisson solver. 4 instead of
         MeshLab's 8 saved ~0.3-0.5 s at depth 7 on the six 1 mm masks with the same
-        boundary error (within 0.04 mm; worst level L2 0.88 mm vs 0.84 mm).
+        boundary error (within 0.04 mm; worst level L2 0.88 mm vs 0.84 mm); 2 (with
+        ``poisson_full_depth`` 3) another ~0.2-0.3 s at the same error.
+    poisson_full_depth : int
+        Depth up to which the octree is complete (MeshLab's default 5 = 32**3 nodes
+        mostly far from the surface); 3 lets the adaptive octree start earlier.
     threads : int
         OpenMP threads for Poisson. One is the default because two threads on a
         shared 2-core machine spun for 4-40 s instead of a steady ~6 s (depth 9), and
@@ -250,7 +275,8 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
                                v_normals_matrix=np.asarray(normals, dtype=np.float64)))
     ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), pointweight=float(point_weight),
                                                          samplespernode=float(samples_per_node), iters=int(poisson_iters),
-                                                         preclean=True, threads=int(threads))
+                                                         fulldepth=int(poisson_full_depth), preclean=True,
+                                                         threads=int(threads))
     m = ms.current_mesh()
     v, f = _compact(m.vertex_matrix(), _largest_component(m.face_matrix()))
     t1 = time.perf_counter()
@@ -260,10 +286,14 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
     ms.meshing_remove_null_faces()
     ms.meshing_repair_non_manifold_edges()
     ms.meshing_repair_non_manifold_vertices()
-    ms.meshing_isotropic_explicit_remeshing(iterations=int(remesh_iterations),
-                                             targetlen=pymeshlab.PureValue(float(edge_length_mm)),
-                                             featuredeg=float(feature_deg), checksurfdist=True,
-                                             maxsurfdist=pymeshlab.PureValue(float(max_surface_dist_mm)))
+    checked = int(remesh_iterations) if checked_iterations is None else min(int(remesh_iterations),
+                                                                            int(checked_iterations))
+    for n_iter, check in ((checked, True), (int(remesh_iterations) - checked, False)):
+        if n_iter > 0:
+            ms.meshing_isotropic_explicit_remeshing(iterations=n_iter,
+                                                     targetlen=pymeshlab.PureValue(float(edge_length_mm)),
+                                                     featuredeg=float(feature_deg), checksurfdist=check,
+                                                     maxsurfdist=pymeshlab.PureValue(float(max_surface_dist_mm)))
     ms.meshing_repair_non_manifold_edges()
     ms.meshing_repair_non_manifold_vertices()
     ms.meshing_remove_unreferenced_vertices()
@@ -460,35 +490,45 @@ def boundary_surface(nodes, tets):
 
 
 # ------------------------------------------------------------------ 6. pipeline
-def auto_poisson_depth(points, voxel_mm, scale=1.1):
-    """Smallest screened-Poisson depth whose finest cell is no larger than ``voxel_mm``.
+def auto_poisson_depth(points, cell_mm, scale=1.1):
+    """Smallest screened-Poisson depth whose finest cell is no larger than ``cell_mm``.
 
     MeshLab's octree spans ``scale`` times the cloud's largest extent, so the finest
-    cell is ``scale * extent / 2**depth``. On 1 mm masks this gives 7 for every level
-    measured (L1-L5, T12: extents 84-101 mm, cells 0.72-0.87 mm), on the 0.5 mm L3
-    mask of the tests 8 (depth 7 there missed a thin process by 2.2 mm).
+    cell is ``scale * extent / 2**depth``. :func:`build_cdt` passes the remesh's
+    target edge length: a finer Poisson surface is remeshed away anyway. For 1 mm
+    this gives 7 for every level measured (L1-L5, T12: extents 84-101 mm, cells
+    0.72-0.87 mm).
     """
     extent = float(np.ptp(np.asarray(points, dtype=np.float64), axis=0).max())
-    return int(max(4, np.ceil(np.log2(scale * extent / float(voxel_mm)) - 1e-9)))
+    return int(max(4, np.ceil(np.log2(scale * extent / float(cell_mm)) - 1e-9)))
 
 
 def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5, poisson_depth=None,
-              point_weight=10.0, samples_per_node=1.0, poisson_iters=4, edge_length_mm=1.0,
-              max_surface_dist_mm=0.25, remesh_iterations=None, feature_deg=60.0, threads=1, quality=1.5,
-              min_dihedral=15.0, opt_max_dihedral=150.0, max_volume=None, preserve_boundary=False) -> dict:
+              point_weight=None, samples_per_node=1.0, poisson_iters=2, poisson_full_depth=3, edge_length_mm=1.2,
+              max_surface_dist_mm=0.25, remesh_iterations=None, checked_iterations=None, feature_deg=60.0, threads=1,
+              quality=1.5, min_dihedral=15.0, opt_max_dihedral=150.0, max_volume=None,
+              preserve_boundary=False) -> dict:
     """Mask -> contour cloud -> surface -> constrained Delaunay tets, with timings.
 
     Parameters are those of :func:`contour_point_cloud`,
     :func:`surface_from_point_cloud` and :func:`tetrahedralize`, except that
-    ``poisson_depth=None`` picks :func:`auto_poisson_depth` for the mask's largest
-    voxel spacing (7 for a lumbar vertebra on a 1 mm grid), and
+    ``poisson_depth=None`` picks :func:`auto_poisson_depth` for the remesh's target
+    edge ``edge_length_mm``, not the voxel (7 for a lumbar vertebra at 1 mm edges, on
+    a 1 mm or a 0.5 mm grid: the voxel-based depth 8 at 0.5 mm made the CDT take
+    ~14 s instead of ~4-5 s for the same tet count and quality), and
     ``remesh_iterations=None`` is 3 when the depth is at most that automatic depth and
     10 (the previous default) for a finer Poisson surface: its many more, smaller
     triangles need the longer remesh -- depth 9 with 3 iterations left T12's boundary
-    1.52 mm from the marching-cubes surface; the defaults are
-    the ones measured on the six real 1 mm masks (benchmarks/bench_cdt.py) to give
-    < 1 mm Hausdorff to the marching-cubes surface, ~35k boundary faces, no inverted
-    tet and a 1st-percentile per-tet minimum dihedral above 13 deg.
+    1.52 mm from the marching-cubes surface; and ``point_weight=None`` is 10 on grids
+    coarser than 0.75 mm and 100 on finer ones. The 1 mm cloud is a one-voxel
+    staircase: 100 made Poisson follow its steps into creases that left TetGen
+    0.1-0.5 deg slivers on L3/L5 (10: every tet above 3.3 deg, Hausdorff 0.46-0.86
+    mm); the 0.5 mm cloud is accurate enough to be followed, and 10 there smoothed
+    thin processes away (L2 4.3 mm off). The defaults are the ones measured on L1-L5
+    at 1 and 0.5 mm (benchmarks/bench_cdt.py) to give < 1 mm Hausdorff to the
+    marching-cubes surface, 21-26k PLC faces, 74-93k tets, no inverted tet, a
+    1st-percentile dihedral of ~21 deg (per-tet minimum ~14.5 deg) and ~4-5 s on
+    a shared 2-core machine.
 
     Returns a dict with ``points``/``normals`` (cloud), ``plc_vertices``/``plc_faces``
     (the remeshed surface given to TetGen), ``nodes``/``tets``,
@@ -500,7 +540,9 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     points, normals = contour_point_cloud(mask_image, normal_sigma_mm=normal_sigma_mm, subdivide=subdivide,
                                           point_spacing_mm=point_spacing_mm)
     t1 = time.perf_counter()
-    auto_depth = auto_poisson_depth(points, max(mask_image.GetSpacing()))
+    auto_depth = auto_poisson_depth(points, edge_length_mm)
+    if point_weight is None:
+        point_weight = 10.0 if max(mask_image.GetSpacing()) > 0.75 else 100.0
     if poisson_depth is None:
         poisson_depth = auto_depth
     if remesh_iterations is None:
@@ -509,7 +551,8 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     sv, sf = surface_from_point_cloud(points, normals, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm,
                                       max_surface_dist_mm=max_surface_dist_mm, point_weight=point_weight,
                                       samples_per_node=samples_per_node, poisson_iters=poisson_iters,
-                                      remesh_iterations=remesh_iterations, feature_deg=feature_deg,
+                                      poisson_full_depth=poisson_full_depth, remesh_iterations=remesh_iterations,
+                                      checked_iterations=checked_iterations, feature_deg=feature_deg,
                                       threads=threads, timings=sub_t)
     t2 = time.perf_counter()
     nodes, tets = tetrahedralize(sv, sf, quality=quality, min_dihedral=min_dihedral,
@@ -523,6 +566,7 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
         "points": int(len(points)),
         "poisson_depth": int(poisson_depth),
         "remesh_iterations": int(remesh_iterations),
+        "point_weight": float(point_weight),
         "plc_faces": int(len(sf)),
         "plc_vertices": int(len(sv)),
         "faces": int(len(bf)),
