@@ -22,7 +22,7 @@ marching_cubes:
 
 cdt:
   poisson_depth: 7
-  edge_length_mm: 1.0
+  edge_length_mm: 1.2
   quality: 1.5           # TetGen radius-edge bound
 
 decimate:

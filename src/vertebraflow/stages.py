@@ -135,7 +135,7 @@ def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=20, pa
     log.info("marching cubes %s", stats)
 
 
-def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=7, edge_length_mm=1.0, quality=1.5):
+def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=7, edge_length_mm=1.2, quality=1.5):
     """Isolated mask -> contour point cloud -> surface -> TetGen CDT (``cdt.vtu``, ``cdt_surface.ply``)."""
     from .cdt import build_cdt
 

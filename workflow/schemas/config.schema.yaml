@@ -90,7 +90,8 @@ properties:
       edge_length_mm:
         type: number
         exclusiveMinimum: 0
-        default: 1.0
+        default: 1.2
+        description: isotropic remesh edge before TetGen; 1.2 mm halves TetGen's time against 1.0 (21-26k boundary faces, 74-93k tets) with the same worst surface error (benchmarks/bench_cdt.py)
       quality:
         type: number
         minimum: 1.0
