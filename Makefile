@@ -27,8 +27,15 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/snakemake --lint
 
+# Every benchmark (about 25 min on 2 cores); each prints its figures, see README "Speed".
 bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_otsu.py
+	$(BIN)/python benchmarks/bench_marching_cubes.py
+	$(BIN)/python benchmarks/bench_decimate.py
+	$(BIN)/python benchmarks/bench_cdt.py
 	$(BIN)/python benchmarks/bench_stages.py
+	$(BIN)/python benchmarks/bench_slices.py
+	$(BIN)/python benchmarks/bench_cohort.py
 
 # Regenerate the bundled example subjects from the standard models' landmarks
 # (see tools/make_example_subjects.py for how each is made).

@@ -84,11 +84,12 @@ def import_seconds(stderr):
 
 
 # ----------------------------------------------------------------- test series
-def make_series(n_slices, folder, source=SOURCE):
+def make_series(n_slices, folder, source=SOURCE, uncompressed=False):
     """Write an ``n_slices`` copy of the real series into ``folder`` (see module docstring).
 
     The compressed pixel data of the real slices is copied unchanged, so ingest decodes
-    real JPEG 2000 slices exactly as it would for a scanner's series.
+    real JPEG 2000 slices exactly as it would for a scanner's series; ``uncompressed``
+    stores the decoded pixels instead (Explicit VR Little Endian, as most CT series are).
     """
     import pydicom
     from pydicom.uid import generate_uid
@@ -96,6 +97,9 @@ def make_series(n_slices, folder, source=SOURCE):
     folder.mkdir(parents=True, exist_ok=True)
     originals = [pydicom.dcmread(p) for p in sorted(source.iterdir()) if p.is_file()]
     originals.sort(key=lambda ds: -float(ds.ImagePositionPatient[2]))  # original stacking order (head first)
+    if uncompressed:
+        for ds in originals:
+            ds.decompress()
     z0 = float(originals[0].ImagePositionPatient[2])
     step = float(originals[1].ImagePositionPatient[2]) - z0  # -2 mm here: the copies continue the stack
     first_instance = int(originals[0].InstanceNumber)
@@ -170,9 +174,9 @@ def run_job(name, function, args, kwargs, out):
             "rss_mib": usage.ru_maxrss / 1024}
 
 
-def run_series(n, row, cfg, tmp):
+def run_series(n, row, cfg, tmp, uncompressed=False):
     """Generate the series, run every stage once; returns {stage: job figures}, info."""
-    dicom = make_series(n, tmp / f"dicom_{n}")
+    dicom = make_series(n, tmp / f"dicom_{n}", uncompressed=uncompressed)
     out = tmp / f"out_{n}"
     out.mkdir()
     jobs = {}
@@ -243,7 +247,10 @@ def main():
     ap.add_argument("--repeat", type=int, default=1, help="runs per series; the fastest total is kept")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
     ap.add_argument("--tmp", type=Path, default=None, help="parent of the temporary folder (default: system tmp)")
+    ap.add_argument("--uncompressed", action="store_true",
+                    help="store decoded pixels (no JPEG 2000); results go to scaling_slices_uncompressed.*")
     args = ap.parse_args()
+    name = "scaling_slices_uncompressed" if args.uncompressed else "scaling_slices"
 
     import pandas as pd
 
@@ -264,7 +271,7 @@ def main():
             for _ in range(args.repeat):
                 d = Path(tmp) / f"run_{n}_{time.monotonic_ns()}"
                 d.mkdir()
-                jobs, info = run_series(n, row, cfg, d)
+                jobs, info = run_series(n, row, cfg, d, uncompressed=args.uncompressed)
                 shutil.rmtree(d)
                 total = sum(j["seconds"] for j in jobs.values())
                 if best is None or total < best[0]:
@@ -288,9 +295,9 @@ def main():
                   f"{r['max_rss_mib']} MiB, load {r['load_1min']}", flush=True)
     table = pd.DataFrame(rows)
     args.out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(args.out / "scaling_slices.tsv", sep="\t", index=False)
+    table.to_csv(args.out / f"{name}.tsv", sep="\t", index=False)
     loads = table["load_1min"]
-    plot(table, args.out / "scaling_slices.png",
+    plot(table, args.out / f"{name}.png",
          note=f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores shared with other work, "
               f"1-min load {loads.min():.1f}-{loads.max():.1f} during the run")
 
@@ -318,7 +325,7 @@ def main():
                   f"({r['total_s']:.2f} s wall one job after the other, {r['two_core_path_s']:.2f} s on the 2-core "
                   f"path, {r['total_cpu_s']:.2f} s CPU; max RSS {r['max_rss_mib']} MiB; load {r['load_1min']})")
     print(f"# load average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    print(f"# wrote {args.out / 'scaling_slices.tsv'} and {args.out / 'scaling_slices.png'}")
+    print(f"# wrote {args.out / (name + '.tsv')} and {args.out / (name + '.png')}")
 
 
 if __name__ == "__main__":
