@@ -136,7 +136,8 @@ def stage_jobs(row, cfg, dicom, out):
     return [
         ("ingest", "ingest", [str(dicom), o["volume.nii.gz"], o["geometry.json"]],
          {"series_uid": row.get("series_uid"),
-          "resample_uneven_slices": cfg.get("ingest", {}).get("resample_uneven_slices", False)}),
+          "resample_uneven_slices": cfg.get("ingest", {}).get("resample_uneven_slices", False),
+          "threads": 2}),  # as the ingest rule (threads: 2)
         ("roi", "make_roi", [o["volume.nii.gz"], o["roi.nii.gz"]],
          {"label_map": row.get("label_map"), "label": row.get("label"), "crop_mm": row.get("crop_mm"),
           "margin_mm": cfg["roi"]["margin_mm"]}),
@@ -196,12 +197,12 @@ def run_series(n, row, cfg, tmp, uncompressed=False):
 def two_core_path(jobs):
     """Wall time of the chain if Snakemake overlaps what it can on 2 cores (derived, not measured).
 
-    marching_cubes has ``threads: 2``, so it cannot share the 2 cores with cdt; after it,
-    cdt and decimate (1 thread each) can run side by side. A best case: the plain sum
-    (``total_s``) is what the jobs cost one after the other.
+    Every rule is 1 thread except ingest (2 decoding processes): after segment, cdt
+    runs beside marching_cubes -> decimate. A best case; the plain sum (``total_s``)
+    is what the jobs cost one after the other.
     """
     s = {k: v["seconds"] for k, v in jobs.items()}
-    return s["ingest"] + s["roi"] + s["segment"] + s["marching_cubes"] + max(s["cdt"], s["decimate"])
+    return s["ingest"] + s["roi"] + s["segment"] + max(s["cdt"], s["marching_cubes"] + s["decimate"])
 
 
 def plot(table, path, note=""):
@@ -219,7 +220,7 @@ def plot(table, path, note=""):
         a.fill_between(x, 0 if bottom is None else bottom, y if bottom is None else bottom + y, label=s, alpha=0.8)
         bottom = y if bottom is None else bottom + y
     a.plot(x, table["total_s"], "k.-", lw=1, label="total (one job after the other)")
-    a.plot(x, table["two_core_path_s"], "k.--", lw=1, label="2-core path (cdt beside decimate)")
+    a.plot(x, table["two_core_path_s"], "k.--", lw=1, label="2-core path (cdt beside marching cubes + decimate)")
     a.axhline(GOAL_SECONDS, color="r", ls="--", lw=1)
     a.axvline(GOAL_SLICES, color="r", ls=":", lw=1)
     a.text(x.min(), GOAL_SECONDS, f" goal: < {GOAL_SECONDS:g} s at {GOAL_SLICES} slices", color="r", va="bottom",
@@ -304,7 +305,7 @@ def main():
     show = ["slices"] + [f"{s}_s" for s in STAGES] + ["total_s", "two_core_path_s", "startup_s"]
     show += [f"{s}_rss_mib" for s in STAGES]
     show += ["max_rss_mib"]
-    print("\n# seconds per job (wall, incl. start-up), their sum, the 2-core path (cdt beside decimate, derived)"
+    print("\n# seconds per job (wall, incl. start-up), their sum, the 2-core path (cdt beside marching cubes + decimate, derived)"
           " and peak RSS per job (MiB)")
     short = {"marching_cubes": "mc", "two_core_path": "2core"}
     print(table[show].rename(columns=lambda c: next((c.replace(k, v) for k, v in short.items() if k in c), c))

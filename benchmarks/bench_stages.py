@@ -36,7 +36,7 @@ def run_once(row, cfg, out):
                               summary=out / "segmentation.json")
     seg_cfg = cfg["segmentation"]
     steps = [
-        ("ingest", lambda: stages.ingest(row["dicom"], p["volume.nii.gz"], p["geometry.json"])),
+        ("ingest", lambda: stages.ingest(row["dicom"], p["volume.nii.gz"], p["geometry.json"], threads=2)),
         ("roi", lambda: stages.make_roi(p["volume.nii.gz"], p["roi.nii.gz"], label_map=row.get("label_map"),
                                         label=row.get("label"), crop_mm=row.get("crop_mm"),
                                         margin_mm=cfg["roi"]["margin_mm"])),

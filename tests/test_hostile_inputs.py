@@ -207,13 +207,23 @@ def test_different_matrix_refused(tmp_path):
         read_series(folder)
 
 
-def test_corrupt_jpeg2000_slice_refused(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_corrupt_jpeg2000_slice_refused(tmp_path, workers):
     folder = copy_slices(tmp_path, src=THORACIC_DICOM)
     victim = sorted(folder.iterdir())[7]
     raw = victim.read_bytes()
     victim.write_bytes(raw[: len(raw) // 2])
     with pytest.raises(DicomError, match=f"{victim.name}: cannot decode pixel data"):
-        read_series(folder)
+        read_series(folder, workers=workers)
+
+
+def test_parallel_decoding_gives_the_same_volume():
+    import SimpleITK as sitk
+
+    one, g1 = read_series(THORACIC_DICOM)
+    two, g2 = read_series(THORACIC_DICOM, workers=2)
+    np.testing.assert_array_equal(sitk.GetArrayViewFromImage(two), sitk.GetArrayViewFromImage(one))
+    assert g1 == g2 and two.GetPixelID() == one.GetPixelID()
 
 
 # --- through the workflow (small sheets; ingest / roi / segment only) -----------------------

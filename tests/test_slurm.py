@@ -110,13 +110,18 @@ def test_jobs_went_through_slurm(slurm_run, slurm_cluster):
 
 
 def _rule_resources() -> dict[str, tuple[int, int, int]]:
-    """rule -> (threads, mem_mb, runtime) as declared in workflow/rules/*.smk."""
+    """rule -> (threads, mem_mb, runtime) as declared in workflow/rules/*.smk, with the
+    Slurm profile's ``set-threads`` applied."""
+    import yaml
+
+    threads = yaml.safe_load((REPO / "profiles" / "slurm" / "config.yaml").read_text()).get("set-threads", {})
     out = {}
     for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
         for block in re.split(r"^rule ", smk.read_text(), flags=re.M)[1:]:
             name = block.split(":", 1)[0].strip()
             get = lambda pat: int(re.search(pat, block).group(1))  # noqa: E731
-            out[name] = (get(r"threads:\s*(\d+)"), get(r"mem_mb=(\d+)"), get(r"runtime=(\d+)"))
+            out[name] = (int(threads.get(name, get(r"threads:\s*(\d+)"))), get(r"mem_mb=(\d+)"),
+                         get(r"runtime=(\d+)"))
     return out
 
 

@@ -16,11 +16,16 @@ default-resources:
   mem_mb: 1000
   runtime: 10
 
-# Per-rule changes, merged over the rules' own resources. marching_cubes runs 2 threads:
-# with `cores: 1` below Snakemake would ask Slurm for 1 CPU, so ask for 2 explicitly.
-set-resources:
-  marching_cubes:
-    cpus_per_task: 2
+# Per-rule changes, merged over the rules' own resources (README: "Changing resources"),
+# e.g.
+# set-resources:
+#   cdt:
+#     mem_mb: 16000
+
+# ingest decodes compressed slices with 2 processes locally; on the cluster it joins the
+# 1-CPU `standard` group below (many levels run side by side there anyway).
+set-threads:
+  ingest: 1
 
 # Job status without slurmdbd: squeue (slurm.conf MinJobAge must be >= 3 x the first
 # delay below), first status check 1 s after submission instead of 40 s.
@@ -32,12 +37,13 @@ slurm-keep-successful-logs: true
 # Group small steps so a cohort does not cost one sbatch (and a status poll) per step.
 # The plugin runs a group's jobs one after another, so a group asks for its largest
 # member's CPUs, memory and the sum of their runtimes only if `cores` (above) is 1;
-# marching_cubes (2 threads) therefore stays its own Slurm job. Per level: `standard`
-# (ingest, roi, segment), marching_cubes, `surface` (cdt, decimate, landmarks,
-# comparison, picture). `personalise` is already one job per subject. The two
+# every rule is therefore 1 thread here (ingest: see set-threads). Per level:
+# `standard` (ingest, roi, segment) and `surface` (marching cubes, cdt, decimate,
+# landmarks, comparison, picture). `personalise` is already one job per subject. The two
 # cohort tables: one job.
 groups:
   ingest: standard
+  marching_cubes: surface
   roi: standard
   segment: standard
   cdt: surface

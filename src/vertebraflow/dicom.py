@@ -48,7 +48,7 @@ class DicomError(ValueError):
     """A series that cannot be turned into a regular HU volume without guessing."""
 
 
-def read_series(folder, series_uid=None, resample_uneven=False):
+def read_series(folder, series_uid=None, resample_uneven=False, workers=1):
     """Read one CT series from ``folder`` as a HU volume with patient geometry.
 
     Parameters
@@ -61,6 +61,9 @@ def read_series(folder, series_uid=None, resample_uneven=False):
     resample_uneven : bool
         Resample a stack with uneven gaps (e.g. a missing slice) onto a uniform
         grid along the slice normal instead of refusing it (module docstring).
+    workers : int
+        Processes decoding compressed slices (JPEG 2000 decoding holds the GIL, so
+        threads would not help); 1 decodes in this process.
 
     Returns
     -------
@@ -90,7 +93,7 @@ def read_series(folder, series_uid=None, resample_uneven=False):
 
     slopes = [float(_required(p, ds, "RescaleSlope")) for p, ds in files]
     intercepts = [float(_required(p, ds, "RescaleIntercept")) for p, ds in files]
-    volume = _read_pixels(files, rows, cols, slopes, intercepts)
+    volume = _read_pixels(files, rows, cols, slopes, intercepts, workers=workers)
     source_proj = proj
     if uneven:
         volume, proj = resample_uniform(volume, proj)
@@ -322,7 +325,37 @@ def _order_and_check_stack(folder, files, normal, resample_uneven=False):
     return files, ipp, proj, uneven
 
 
-def _read_pixels(files, rows, cols, slopes, intercepts):
+def _decode(path):
+    """Stored pixel values of one slice; a DicomError naming the file if it cannot be decoded."""
+    try:
+        ds = pydicom.dcmread(path)
+        if "PixelData" not in ds:
+            raise ValueError("no Pixel Data element")
+        return ds.pixel_array
+    except Exception as exc:
+        raise DicomError(f"{path}: cannot decode pixel data ({type(exc).__name__}: {exc})") from None
+
+
+def _decoded_slices(files, workers):
+    """Yield each file's stored pixels in order, decoded by ``workers`` processes if worth it.
+
+    Only compressed series go to the pool: JPEG 2000 costs ~30 ms per 512x512 slice and
+    Pillow's decoder holds the GIL, whereas an uncompressed slice is a copy.
+    """
+    paths = [path for path, _ in files]
+    compressed = any(UID(str(ds.file_meta.get("TransferSyntaxUID", ""))).is_compressed
+                     for _, ds in files[:1])
+    if workers <= 1 or len(paths) < 8 or not compressed:
+        yield from map(_decode, paths)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(int(workers), mp_context=multiprocessing.get_context("fork")) as pool:
+        yield from pool.map(_decode, paths, chunksize=max(1, len(paths) // (4 * int(workers))))
+
+
+def _read_pixels(files, rows, cols, slopes, intercepts, workers=1):
     """Decode every slice and apply its own rescale; int16 when exact, else float32.
 
     Why preallocated int16: a whole-spine series (512x512x600) is 300 MB as int16;
@@ -334,14 +367,7 @@ def _read_pixels(files, rows, cols, slopes, intercepts):
     integral = all(float(v).is_integer() for v in slopes + intercepts)
     volume = np.empty((len(files), rows, cols), dtype=np.int16 if integral else np.float32)
     small = np.iinfo(np.int16)
-    for z, (path, _) in enumerate(files):
-        try:
-            ds = pydicom.dcmread(path)
-            if "PixelData" not in ds:
-                raise ValueError("no Pixel Data element")
-            stored = ds.pixel_array
-        except Exception as exc:
-            raise DicomError(f"{path}: cannot decode pixel data ({type(exc).__name__}: {exc})") from exc
+    for z, ((path, _), stored) in enumerate(zip(files, _decoded_slices(files, workers))):
         if stored.shape != (rows, cols):
             raise DicomError(f"{path}: pixel array shape {stored.shape}, expected {(rows, cols)}")
         if integral:

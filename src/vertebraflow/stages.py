@@ -16,16 +16,18 @@ from .surface import mask_voxel_volume
 log = logging.getLogger("vertebraflow")
 
 
-def ingest(folder, volume_path, geometry_path, series_uid=None, resample_uneven_slices=False):
+def ingest(folder, volume_path, geometry_path, series_uid=None, resample_uneven_slices=False, threads=1):
     """DICOM series -> ``volume.nii.gz`` (HU) + ``geometry.json`` (no patient identifiers).
 
     ``resample_uneven_slices`` (config ``ingest.resample_uneven_slices``) resamples a stack
-    with uneven gaps onto a uniform grid instead of refusing it (see ``vertebraflow.dicom``).
+    with uneven gaps onto a uniform grid instead of refusing it (see ``vertebraflow.dicom``);
+    ``threads`` processes decode compressed slices.
     """
     from .dicom import read_series
 
     t0 = time.perf_counter()
-    image, geometry = read_series(folder, series_uid=series_uid, resample_uneven=bool(resample_uneven_slices))
+    image, geometry = read_series(folder, series_uid=series_uid, resample_uneven=bool(resample_uneven_slices),
+                                  workers=int(threads))
     geometry["seconds"] = time.perf_counter() - t0
     try:
         io.write_image(image, volume_path)

@@ -15,7 +15,7 @@ rule ingest:
         "results/benchmarks/ingest/{level}.tsv"
     conda:
         "../envs/vertebraflow.yaml"
-    threads: 1
+    threads: 2  # processes decoding compressed (JPEG 2000) slices
     resources:
         mem_mb=2000,
         runtime=10,

@@ -14,7 +14,7 @@ rule marching_cubes:
         "results/benchmarks/marching_cubes/{level}.tsv"
     conda:
         "../envs/vertebraflow.yaml"
-    threads: 2
+    threads: 1  # a vertebra crop: 2 threads measured no faster (0.23 s), and 1 lets cdt run beside it
     resources:
         mem_mb=3000,
         runtime=15,

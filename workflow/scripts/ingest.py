@@ -8,4 +8,5 @@ with rule_logging(snakemake.log[0]):
         snakemake.output.geometry,
         series_uid=snakemake.params.series_uid,
         resample_uneven_slices=snakemake.params.resample_uneven_slices,
+        threads=snakemake.threads,
     )
