@@ -133,22 +133,6 @@ def _pre_decimate(vertices, faces, target_faces):
 _PRE = {"fast-simplification": "_fast_simplify", "vtk": "_pre_decimate"}
 
 
-def _meshset_topology(ms) -> dict:
-    """``mesh.topology``'s dict from an existing MeshSet.
-
-    Same pymeshlab measures as ``mesh.topology``, read from the MeshSet already built
-    for cleaning: on a 150k-face input that saves rebuilding it (~0.05 s of a 0.5 s budget).
-    """
-    t = ms.get_topological_measures()
-    return {
-        "non_manifold_edges": int(t["non_two_manifold_edges"]),
-        "non_manifold_vertices": int(t["non_two_manifold_vertices"]),
-        "boundary_edges": int(t["boundary_edges"]),
-        "components": int(t["connected_components_number"]),
-        "genus": int(t["genus"]),
-    }
-
-
 def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
              preserve_normal: bool = True, optimal_placement: bool = True,
              planar_weight: float = 0.001, pre_decimate: bool | str = True, return_info: bool = False):
@@ -182,7 +166,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
     ms = _meshset(vertices, faces)
     _clean(ms)
     v_in, f_in = _arrays(ms)
-    want = _meshset_topology(ms)
+    want = _mesh.meshset_topology(ms)
     if want["boundary_edges"] or want["non_manifold_edges"] or want["non_manifold_vertices"]:
         raise ValueError(f"input is not a closed manifold surface: {want}")
     # cleaned, so every vertex is referenced; closed: E = 3F/2, so chi = V - F/2

@@ -73,6 +73,11 @@ def topology(vertices, faces) -> dict:
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32)))
+    return meshset_topology(ms)
+
+
+def meshset_topology(ms) -> dict:
+    """:func:`topology` of a pymeshlab MeshSet's current mesh (for callers that hold one)."""
     t = ms.get_topological_measures()
     return {
         "non_manifold_edges": int(t["non_two_manifold_edges"]),
