@@ -343,8 +343,7 @@ def _decoded_slices(files, workers):
     Pillow's decoder holds the GIL, whereas an uncompressed slice is a copy.
     """
     paths = [path for path, _ in files]
-    compressed = any(UID(str(ds.file_meta.get("TransferSyntaxUID", ""))).is_compressed
-                     for _, ds in files[:1])
+    compressed = any(UID(str(ds.file_meta.get("TransferSyntaxUID", ""))).is_compressed for _, ds in files)
     if workers <= 1 or len(paths) < 8 or not compressed:
         yield from map(_decode, paths)
         return

@@ -32,17 +32,12 @@ def atomic_output(path, suffix=None):
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
         os.close(fd)
         yield Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs should be readable like any file
-        os.replace(tmp, path)
+        _publish(tmp, path, 0o666)  # mkstemp makes 0600; outputs should be readable like any file
     except BaseException as exc:
         if tmp is not None:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
-        if isinstance(exc, OSError) and not str(exc).startswith("cannot write"):
-            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from exc
-        raise
+        _raise_naming(path, exc)
 
 
 @contextlib.contextmanager
@@ -59,17 +54,27 @@ def atomic_directory(path):
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)
         if path.exists():
             shutil.rmtree(path)
-        os.replace(tmp, path)
+        _publish(tmp, path, 0o777)  # mkdtemp makes 0700
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        if isinstance(exc, OSError) and not str(exc).startswith("cannot write"):
-            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from exc
-        raise
+        _raise_naming(path, exc)
+
+
+def _publish(tmp, path, mode):
+    """Give ``tmp`` the permissions the umask allows for ``mode`` and rename it onto ``path``."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, mode & ~umask)
+    os.replace(tmp, path)
+
+
+def _raise_naming(path, exc):
+    """Re-raise ``exc``; an ``OSError`` that does not yet name the output gets ``path`` in it."""
+    if isinstance(exc, OSError) and not str(exc).startswith("cannot write"):
+        raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from exc
+    raise exc
 
 
 def write_image(image, path):
@@ -235,6 +240,7 @@ def write_vtu(path, nodes, tets, cell_data=None):
 def read_vtu(path):
     """Read a tetrahedral mesh; returns (nodes (N,3) float64, tets (M,4) int64)."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonDataModel import VTK_TETRA
     from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
     if not Path(path).is_file():
@@ -246,7 +252,7 @@ def read_vtu(path):
     if grid is None or grid.GetNumberOfPoints() == 0:
         raise ValueError(f"{path}: not a readable VTK unstructured grid (no points)")
     types = vtk_to_numpy(grid.GetCellTypes()) if grid.GetNumberOfCells() else np.zeros(0)
-    if np.any(types != 10):  # VTK_TETRA
+    if np.any(types != VTK_TETRA):
         raise ValueError(f"{path}: expected only tetrahedra, found cell types {sorted(set(types.tolist()))}")
     nodes = vtk_to_numpy(grid.GetPoints().GetData()).astype(np.float64)
     tets = vtk_to_numpy(grid.GetCells().GetConnectivityArray()).astype(np.int64).reshape(-1, 4)
