@@ -53,16 +53,18 @@ def label_domain(target, others, spacing, dilation_mm):
 
 def isolate_with_label(hu, target, domain, spacing, cut_hu, core_mm, where):
     """Label mode: the label's interior, plus the thresholded bone around its boundary in ``domain``."""
+    from scipy import ndimage as ndi
+
     if not target.any():
         raise SegmentationError(f"the label is absent from region {where}")
-    core = morph.depth(target, spacing) > core_mm
+    d = morph.depth(target, spacing)
+    core = d > core_mm
     if not core.any():  # a label thinner than twice its own voxel size: keep its medial part
-        d = morph.depth(target, spacing)
         core = d >= d.max()
     bone = (hu > local_edge_cut(hu, cut_hu, domain, spacing)) & domain
     m = morph.touching(core | bone, core)
     m = morph.close(m, LABEL_CLOSING_MM, spacing) & domain
-    m = morph.fill_planes(_fill3d(m)) & domain
+    m = morph.fill_planes(ndi.binary_fill_holes(m)) & domain
     return m
 
 
@@ -117,12 +119,6 @@ def finish(m, within, where):
     if not m.any():
         raise SegmentationError(f"threshold found no bone in region {where}: nothing thicker than one voxel")
     return m
-
-
-def _fill3d(m):
-    from scipy import ndimage as ndi
-
-    return ndi.binary_fill_holes(m)
 
 
 def _cut_at_thin_contacts(solid, spacing, seed_index, min_voxels, cut_mm=RIB_CUT_MM, regrow_mm=RIB_REGROW_MM):

@@ -29,7 +29,7 @@ import warnings
 
 import numpy as np
 
-from .morphology import depth
+from . import morphology as morph
 
 #: Gaussian sigma (mm) of the HU image the profiles and the random walker read.
 SMOOTH_SIGMA_MM = 1.0
@@ -56,11 +56,9 @@ def smoothed(hu, spacing):
 
 def body_core(solid, spacing, seed_index, fraction=CORE_DEPTH_FRACTION):
     """The deep part of the solid bone nearest the seed: inside a vertebral body."""
-    from .morphology import components
-
-    d = depth(solid, spacing)
+    d = morph.depth(solid, spacing)
     cores = d >= fraction * d.max()
-    labels, n, _ = components(cores)
+    labels, n, _ = morph.components(cores)
     zyx = np.argwhere(cores)
     dist = np.sqrt((((zyx - seed_index) * np.asarray(spacing)) ** 2).sum(axis=1))
     nearest = np.full(n + 1, np.inf)
@@ -208,7 +206,7 @@ def separate_neighbours(hu, solid, spacing, seed_index):
     band = BAND_FRACTION * height
 
     target = solid & column & (along >= lo) & (along <= hi)
-    target = _largest_or_empty(target)
+    target = morph.largest(target)
     neighbours = np.zeros(solid.shape, dtype=bool)
     for side, plane in discs.items():
         if plane is None:
@@ -220,7 +218,7 @@ def separate_neighbours(hu, solid, spacing, seed_index):
         neighbours |= solid & face
     inner = solid & (along > (discs[-1] if discs[-1] is not None else -np.inf) + band) \
         & (along < (discs[1] if discs[1] is not None else np.inf) - band)
-    target = (target | (inner & _touching_target(inner | target, target))) & ~neighbours
+    target = (target | (inner & morph.touching(inner | target, target))) & ~neighbours
     markers = np.where(solid, 0, -1).astype(np.int32)
     markers[neighbours] = 2
     markers[target] = 1
@@ -234,15 +232,3 @@ def separate_neighbours(hu, solid, spacing, seed_index):
             "end_plates_mm": [lo, hi], "disc_planes_mm": {"inferior": discs[-1], "superior": discs[1]},
             "band_mm": float(band)}
     return region, body_index, info
-
-
-def _largest_or_empty(x):
-    from .morphology import largest
-
-    return largest(x) if x.any() else x
-
-
-def _touching_target(x, target):
-    from .morphology import touching
-
-    return touching(x, target)
