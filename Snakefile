@@ -32,7 +32,7 @@ rule all:
 
 # After every run that ran jobs, results/failed.tsv lists the jobs of *this* run that
 # failed (from Snakemake's log of the run, `log` here), with the reason from each job's
-# log and its exit; it is empty after a successful run (vertebraflow.failures).
+# log and its exit; it is empty after a successful run (vertebraflow.workflow.failures).
 onsuccess:
     summarise_failures(log, "results/failed.tsv")
 

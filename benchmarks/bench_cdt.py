@@ -5,7 +5,7 @@ made with the workflow's own stage functions (``stages.make_roi`` and
 ``stages.segment`` on ``results/standard/<level>/volume.nii.gz`` with the label map
 and label of ``config/vertebrae.tsv``) into ``--work`` (never into ``results/``),
 together with a marching-cubes reference surface (``stages.marching_cubes``); both
-are reused on later runs. Then :func:`vertebraflow.cdt.build_cdt` runs ``--repeat``
+are reused on later runs. Then :func:`vertebraflow.meshing.cdt.build_cdt` runs ``--repeat``
 times per setting and one row is printed: contour points, PLC faces (the remeshed
 surface given to TetGen), tets, median wall seconds per step (cloud, Poisson,
 remesh, TetGen, quality) and total, CPU seconds of this process (steadier than wall
@@ -29,9 +29,15 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow import cdt, io, mesh, stages  # noqa: E402
-from vertebraflow.sheets import load_vertebrae  # noqa: E402
-from vertebraflow.surface import mask_voxel_volume  # noqa: E402
+from vertebraflow.meshing import cdt  # noqa: E402
+
+from vertebraflow import io
+
+from vertebraflow.geometry import mesh
+
+from vertebraflow import stages
+from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
+from vertebraflow.meshing.marching_cubes import mask_voxel_volume  # noqa: E402
 
 SETTINGS = {
     # build_cdt's defaults: 1.2 mm target edge, Poisson depth from it (7 on a lumbar

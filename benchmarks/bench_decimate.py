@@ -5,7 +5,7 @@ bundled CT labels, nearest-neighbour resampled to 0.5 mm, Gaussian-smoothed and
 re-thresholded, marching cubes: ~150k faces), plus any ``--ply`` files (e.g. the
 workflow's ``results/standard/L*/mc.ply``), and decimates each to ``--target`` vertices:
 
-* ``fast-simpl + meshlab`` - :func:`vertebraflow.decimate.decimate`'s default
+* ``fast-simpl + meshlab`` - :func:`vertebraflow.meshing.decimate.decimate`'s default
   (fast-simplification to a few thousand faces, checked, then MeshLab's collapse);
 * ``vtk pro + meshlab`` - the previous default (``pre_decimate="vtk"``);
 * ``meshlab only`` - ``pre_decimate=False``, the pymeshlab-only reference;
@@ -35,13 +35,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 sys.path.insert(0, str(REPO / "tests"))
 
-from vertebraflow import decimate as dec  # noqa: E402
-from vertebraflow import io, mesh  # noqa: E402
+from vertebraflow.meshing import decimate as dec  # noqa: E402
+from vertebraflow import io  # noqa: E402
+from vertebraflow.geometry import mesh
 
 
 def l3_fine():
     from test_decimate import label_mask, smooth_resample
-    from vertebraflow import surface
+    from vertebraflow.meshing import marching_cubes as surface
 
     return surface.marching_cubes(smooth_resample(label_mask()))
 

@@ -1,6 +1,6 @@
 """Intervertebral discs on the bundled example: sizes, heights, quality, clearance, time.
 
-Builds the discs (:func:`vertebraflow.discs.build_discs`, the workflow's defaults) of the
+Builds the discs (:func:`vertebraflow.spine.discs.build_discs`, the workflow's defaults) of the
 real stacked spine of the bundled CT (the standard models L1-L5 where they lie in the
 scan, ``results/standard``; run ``make run`` first) and of each subject with two or more
 levels (``results/subjects/<subject>/vertebrae`` and the subject sheet's control
@@ -27,10 +27,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow import io, mesh  # noqa: E402
-from vertebraflow.tetmesh import boundary_surface  # noqa: E402
-from vertebraflow.discs import build_discs  # noqa: E402
-from vertebraflow.landmarks_io import read_points  # noqa: E402
+from vertebraflow import io  # noqa: E402
+
+from vertebraflow.geometry import mesh
+from vertebraflow.meshing.tetmesh import boundary_surface  # noqa: E402
+from vertebraflow.spine.discs import build_discs  # noqa: E402
+from vertebraflow.io.control_points import read_points  # noqa: E402
 
 COLUMNS = ["spine", "disc", "status", "seconds", "tetrahedra", "min_dihedral_deg", "p1_tet_min_dihedral_deg",
            "volume_mm3", "outline_area_mm2", "centre_height_mm", "mean_height_mm", "min_height_mm", "max_height_mm",

@@ -11,7 +11,7 @@ would also count the pages of the parent it was forked from):
 
 - ``pydicom header pass``: ``pydicom.dcmread(stop_before_pixels=True)`` on the bomb, what
   ingest's header pass did before (pydicom inflates a deflated dataset whole);
-- ``read_series``: ``vertebraflow.dicom.read_series`` on the folder (refuses the file on
+- ``read_series``: ``vertebraflow.io.dicom.read_series`` on the folder (refuses the file on
   its declared size after a bounded header read);
 - ``read_series, bundled lumbar``: the same call on the real 112-slice series, the baseline.
 
@@ -37,9 +37,9 @@ LUMBAR = REPO / "data" / "ct" / "lumbar_ct_dicom"
 HWM = "\nimport re\nprint('VmHWM', re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1))"
 CASES = {
     "pydicom header pass": "import pydicom, sys; pydicom.dcmread(sys.argv[1] + '/IM0002.dcm', stop_before_pixels=True)",
-    "read_series": ("import sys\nfrom vertebraflow.dicom import DicomError, read_series\n"
+    "read_series": ("import sys\nfrom vertebraflow.io.dicom import DicomError, read_series\n"
                     "try:\n    read_series(sys.argv[1])\nexcept DicomError as exc:\n    print(exc)"),
-    "read_series, bundled lumbar": f"from vertebraflow.dicom import read_series; read_series({str(LUMBAR)!r})",
+    "read_series, bundled lumbar": f"from vertebraflow.io.dicom import read_series; read_series({str(LUMBAR)!r})",
 }
 
 

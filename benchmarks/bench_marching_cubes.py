@@ -27,9 +27,9 @@ from vtkmodules.vtkFiltersCore import vtkFlyingEdges3D
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow.dicom import read_series  # noqa: E402
-from vertebraflow import surface  # noqa: E402
-from vertebraflow.surface import enable_vtk_threads, marching_cubes  # noqa: E402
+from vertebraflow.io.dicom import read_series  # noqa: E402
+from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
+from vertebraflow.meshing.marching_cubes import enable_vtk_threads, marching_cubes  # noqa: E402
 
 
 def bare_flying_edges(arr, level):

@@ -26,7 +26,7 @@ import SimpleITK as sitk
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow.dicom import read_series  # noqa: E402
+from vertebraflow.io.dicom import read_series  # noqa: E402
 from vertebraflow.segmentation.thresholds import integer_histogram, otsu_thresholds_from_histogram  # noqa: E402
 
 

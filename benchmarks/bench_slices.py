@@ -59,7 +59,7 @@ print("%s", file=sys.stderr, flush=True)
 spec = json.loads(sys.argv[1])
 from types import SimpleNamespace
 from vertebraflow import stages
-from vertebraflow.logs import rule_logging
+from vertebraflow.workflow.logs import rule_logging
 kwargs = spec["kwargs"]
 if "outputs" in kwargs:
     kwargs["outputs"] = SimpleNamespace(**kwargs["outputs"])
@@ -256,7 +256,7 @@ def main():
     import pandas as pd
 
     sys.path.insert(0, str(REPO / "src"))
-    from vertebraflow.sheets import load_vertebrae
+    from vertebraflow.workflow.sheets import load_vertebrae
 
     os.chdir(REPO)
     cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())

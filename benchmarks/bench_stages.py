@@ -22,8 +22,10 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow import io, stages  # noqa: E402
-from vertebraflow.sheets import load_vertebrae  # noqa: E402
+from vertebraflow import io  # noqa: E402
+
+from vertebraflow import stages
+from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
 
 
 def run_once(row, cfg, out):

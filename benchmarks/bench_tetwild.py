@@ -2,7 +2,7 @@
 
 For each level the workflow's own mask (``results/standard/<level>/mask.nii.gz``, run
 ``make run`` first) goes through the CDT branch up to the remeshed surface (the PLC
-TetGen gets, :func:`vertebraflow.cdt.build_cdt`'s defaults), which both engines then
+TetGen gets, :func:`vertebraflow.meshing.cdt.build_cdt`'s defaults), which both engines then
 fill: TetGen once (it is deterministic) and fTetWild ``--repeat`` times, at its own
 default target edge (``--tetwild-edge-mm`` to change it) and one thread. Printed per run:
 wall and CPU seconds of the tetrahedralization alone, tets, inverted tets before
@@ -28,7 +28,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow import cdt, io, mesh, tetmesh  # noqa: E402
+from vertebraflow.meshing import cdt  # noqa: E402
+
+from vertebraflow import io
+
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import tetmesh
 
 
 def plc(mask_path, edge_mm):

@@ -5,7 +5,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vertebraflow import mesh, surface
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation import accuracy as A
 from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.fits import fit_affine, fit_rigid, fit_similarity, principal_stretches
@@ -38,7 +40,7 @@ def test_surface_distance_equals_vtk(real):
     v2 = v2 - v2.mean(axis=0) + v.mean(axis=0)        # overlapping, 1-10 mm apart
     pts, _, _ = sample_surface(v2, f2, 1500, seed=1)
     pts = np.vstack([pts, pts[:200] + 15.0])           # and some far away
-    from vertebraflow.decimate import decimate
+    from vertebraflow.meshing.decimate import decimate
 
     for V, F in ((v, f), decimate(v, f, target_vertices=1500)):   # fine and uneven triangles
         ref = mesh.point_to_surface_distance(pts, V, F)

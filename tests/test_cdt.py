@@ -12,7 +12,11 @@ import SimpleITK as sitk
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vertebraflow import cdt, mesh, tetmesh
+from vertebraflow.meshing import cdt
+
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import tetmesh
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 L3 = 29

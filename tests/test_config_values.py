@@ -9,7 +9,7 @@ import yaml
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import validate
 
-from vertebraflow.configuration import ConfigError, coerce_config, coerce_value
+from vertebraflow.workflow.config import ConfigError, coerce_config, coerce_value
 
 from conftest import REPO, make_workdir, snakemake
 

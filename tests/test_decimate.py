@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow import decimate as dec
-from vertebraflow import mesh, surface
+from vertebraflow.meshing import decimate as dec
+from vertebraflow.geometry import mesh
+from vertebraflow.meshing import marching_cubes as surface
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 L3 = 29

@@ -1,4 +1,4 @@
-"""Tests of vertebraflow.dicom on the bundled real CT series.
+"""Tests of vertebraflow.io.dicom on the bundled real CT series.
 
 References are independent of the module: SimpleITK/GDCM's own series reader
 (its own sorting, decoding and rescale), hand-computed slice positions, and
@@ -17,7 +17,7 @@ import pydicom
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow.dicom import DicomError, paper_point_cloud_coordinates, read_series
+from vertebraflow.io.dicom import DicomError, paper_point_cloud_coordinates, read_series
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "ct"
 LUMBAR = DATA / "lumbar_ct_dicom"
@@ -138,9 +138,9 @@ def test_shuffled_names_and_stray_files(tmp_path, lumbar, caplog):
         shutil.copy(src, tmp_path / name)
     (tmp_path / "README.txt").write_text("exported by a PACS, not an image\n")
     sitk.WriteImage(sitk.Image(8, 8, sitk.sitkUInt8), str(tmp_path / "thumbnail.png"))
-    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
         image, geometry = read_series(tmp_path)
-    skipped = " ".join(r.getMessage() for r in caplog.records if r.name == "vertebraflow.dicom")
+    skipped = " ".join(r.getMessage() for r in caplog.records if r.name == "vertebraflow.io.dicom")
     assert "README.txt" in skipped and "thumbnail.png" in skipped
     assert_same_grid(image, lumbar[0], atol=1e-9)
     np.testing.assert_array_equal(sitk.GetArrayFromImage(image), sitk.GetArrayFromImage(lumbar[0]))
@@ -304,7 +304,7 @@ def test_object_without_pixels_skipped(tmp_path, caplog):
         delattr(ds, name)
     ds.SOPClassUID = ds.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.88.11"  # Basic Text SR
     ds.save_as(folder / "report")
-    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
         assert read_series(folder)[1]["slice_count"] == 3
     assert any("report" in r.getMessage() and "without pixel data" in r.getMessage() for r in caplog.records)
 
@@ -317,7 +317,7 @@ def test_no_patient_identifiers(tmp_path, caplog):
     assert str(ds.PatientName) == "ANON^LUMBAR" and ds.PatientID == "EX0001"  # the test can fail
     copy_slices(LUMBAR, tmp_path)
     (tmp_path / "README").write_text("x")
-    with caplog.at_level(logging.DEBUG, logger="vertebraflow.dicom"):
+    with caplog.at_level(logging.DEBUG, logger="vertebraflow.io.dicom"):
         _, geometry = read_series(tmp_path)
     text = json.dumps(geometry) + caplog.text
     for value in ("ANON^LUMBAR", "ANON", "EX0001"):

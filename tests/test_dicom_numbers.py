@@ -13,8 +13,8 @@ import numpy as np
 import pydicom
 import pytest
 
-from vertebraflow import dicom_checks
-from vertebraflow.dicom import DicomError, read_series
+from vertebraflow.io import dicom_checks
+from vertebraflow.io.dicom import DicomError, read_series
 
 from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, copy_slices, edit_dicom as edit
 from dicom_variants import write_header_bomb, write_lying_header
@@ -144,7 +144,7 @@ def test_header_bomb_is_small_on_disk_and_huge_inflated(header_bomb):
 # VmHWM, not ru_maxrss: the latter also counts the forking parent's pages before exec
 PEAK = textwrap.dedent("""
     import re, sys
-    from vertebraflow.dicom import DicomError, read_series
+    from vertebraflow.io.dicom import DicomError, read_series
     try:
         read_series(sys.argv[1])
     except DicomError as exc:

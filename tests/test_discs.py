@@ -15,10 +15,12 @@ import pytest
 import SimpleITK as sitk
 from scipy import ndimage
 
-from vertebraflow import io, mesh
-from vertebraflow.tetmesh import boundary_surface, tet_quality
-from vertebraflow.discs import DiscError, adjacent_pairs, build_disc, build_discs
-from vertebraflow.landmarks_io import read_points
+from vertebraflow import io
+
+from vertebraflow.geometry import mesh
+from vertebraflow.meshing.tetmesh import boundary_surface, tet_quality
+from vertebraflow.spine.discs import DiscError, adjacent_pairs, build_disc, build_discs
+from vertebraflow.io.control_points import read_points
 
 from conftest import make_workdir, snakemake
 from test_fe_export import read_feb, sorted_rows

@@ -15,7 +15,7 @@ from datetime import datetime
 import pandas as pd
 from snakemake.logging import DefaultFormatter
 
-from vertebraflow.failures import run_started, summarise_failures
+from vertebraflow.workflow.failures import run_started, summarise_failures
 
 FMT = DefaultFormatter(show_failed_logs=True)
 STAMP = "[Wed Dec 16 01:50:47 2026]"

@@ -21,8 +21,10 @@ import pytest
 
 import psutil
 
-from vertebraflow import io, stages
-from vertebraflow.failures import summarise_failures
+from vertebraflow import io
+
+from vertebraflow import stages
+from vertebraflow.workflow.failures import summarise_failures
 
 from conftest import LUMBAR_DICOM, REPO, make_workdir, snakemake
 

@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vertebraflow import fe_export as fe
+from vertebraflow.fe import export as fe
 from vertebraflow import io
-from vertebraflow.material import MaterialLaw, read_material_vtu
+from vertebraflow.fe.material import MaterialLaw, read_material_vtu
 
 from test_material import ball_tets
 

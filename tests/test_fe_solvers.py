@@ -9,10 +9,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from vertebraflow import tetmesh
-from vertebraflow import fe_export as fe
-from vertebraflow.material import MaterialLaw
-from vertebraflow.mesh import orient_outward
+from vertebraflow.meshing import tetmesh
+from vertebraflow.fe import export as fe
+from vertebraflow.fe.material import MaterialLaw
+from vertebraflow.geometry.mesh import orient_outward
 
 CCX = shutil.which("ccx")
 pytestmark = pytest.mark.skipif(CCX is None, reason="CalculiX (ccx) not installed (.ci/run installs calculix-ccx)")

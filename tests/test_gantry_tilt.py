@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow import io, stages
-from vertebraflow.dicom import DicomError, read_series
+from vertebraflow import io
+
+from vertebraflow import stages
+from vertebraflow.io.dicom import DicomError, read_series
 
 from conftest import LUMBAR_DICOM, copy_slices, edit_dicom as edit
 from dicom_variants import write_tilted_series

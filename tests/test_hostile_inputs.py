@@ -18,7 +18,7 @@ import pydicom
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow.dicom import DicomError, read_series
+from vertebraflow.io.dicom import DicomError, read_series
 
 from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, make_workdir, snakemake
 from conftest import copy_slices as copy_series, edit_dicom as edit
@@ -62,7 +62,7 @@ def test_random_names_with_dicomdir_readme_thumbnail(tmp_path, lumbar, caplog):
     shutil.copy(tmp_path / "fs" / "DICOMDIR", folder / "DICOMDIR")
     (folder / "README").write_text("exported by a PACS\n")
     sitk.WriteImage(sitk.Image(8, 8, sitk.sitkUInt8), str(folder / "thumbnail.jpg"))
-    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
         image, geometry = read_series(folder)
     warned = caplog.text
     assert "DICOMDIR" in warned and "README" in warned and "thumbnail.jpg" in warned
@@ -98,7 +98,7 @@ def test_uneven_gaps_1_1_to_7_mm_refused_naming_positions(tmp_path):
 
 def test_uneven_gaps_resampled_on_request(tmp_path, caplog):
     originals = _uneven_stack(tmp_path)
-    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
         image, geometry = read_series(tmp_path, resample_uneven=True)
     assert "resampled 9 unevenly spaced slices onto 10 slices 3.0000 mm apart" in caplog.text
     grid = 100.0 + 3.0 * np.arange(10)  # median gap 3 mm, 27 mm extent -> 9 steps
@@ -159,7 +159,7 @@ def test_localisers_are_skipped_with_a_warning(tmp_path, caplog):
     shutil.copy(LUMBAR_DICOM / "IM0061.dcm", folder / "scout_own_series")
     edit(folder / "scout_own_series", ImageType=["ORIGINAL", "PRIMARY", "LOCALIZER"], SeriesInstanceUID="1.2.3.4",
          ImageOrientationPatient=[1, 0, 0, 0, 0, -1], ImagePositionPatient=[-200, 0, 400])
-    with caplog.at_level(logging.WARNING, logger="vertebraflow.dicom"):
+    with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
         image, geometry = read_series(folder)
     assert "scout_same_series: skipped, localiser" in caplog.text and "scout_own_series: skipped" in caplog.text
     assert geometry == want[1]

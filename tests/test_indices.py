@@ -15,9 +15,9 @@ import json
 import numpy as np
 import pytest
 
-from vertebraflow import surface
-from vertebraflow.kriging import KrigingDeformation
-from vertebraflow.landmarks_io import LANDMARKS
+from vertebraflow.meshing import marching_cubes as surface
+from vertebraflow.personalisation.kriging import KrigingDeformation
+from vertebraflow.io.control_points import LANDMARKS
 from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.indices import level_measures, spine_indices
 

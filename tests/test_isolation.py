@@ -1,7 +1,7 @@
 """Standard models right on CT the project has never seen: variants derived from the bundled lumbar CT.
 
 Every variant is written as a DICOM series and read by the workflow's own ingest
-(``vertebraflow.dicom.read_series``); Dice is measured against the reference label on
+(``vertebraflow.io.dicom.read_series``); Dice is measured against the reference label on
 the 1 mm working grid, as ``segmentation.tsv`` reports it.
 """
 from __future__ import annotations
@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow import mesh, surface
-from vertebraflow.dicom import read_series
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import marching_cubes as surface
+from vertebraflow.io.dicom import read_series
 from vertebraflow.segmentation import crop_to_box, crop_to_label, dice, dice_against_label, segment_vertebra
 from vertebraflow.segmentation.region import patient_aligned
 

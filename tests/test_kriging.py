@@ -6,12 +6,12 @@ import time
 import numpy as np
 import pytest
 
-from vertebraflow.kriging import (
+from vertebraflow.personalisation.kriging import (
     LANDMARKS, ControlPointError, KrigingDeformation, deform_mesh_points, direct_kriging_evaluate,
     direct_kriging_solve, drift_basis, self_intersections, tet_inversions,
 )
-from vertebraflow.landmarks_io import read_point_pairs, read_points
-from vertebraflow.mesh import from_polydata, is_closed_manifold, signed_volume
+from vertebraflow.io.control_points import read_point_pairs, read_points
+from vertebraflow.geometry.mesh import from_polydata, is_closed_manifold, signed_volume
 
 from conftest import DATA
 
@@ -223,7 +223,7 @@ def test_final_file_named_when_final_is_bad(tmp_path):
 
 
 def test_markups_point_is_named(tmp_path):
-    from vertebraflow.landmarks_io import write_markups_json
+    from vertebraflow.io.control_points import write_markups_json
 
     initial, final = read_point_pairs(PAPER[0])
     final = dict(final)
@@ -394,7 +394,7 @@ def test_a_huge_final_coordinate_blames_the_subject_file(tmp_path, paper1):
 
 
 def test_an_ill_conditioned_residual_blames_the_final_points_when_the_matrix_is_fine(tmp_path, paper1, monkeypatch):
-    import vertebraflow.kriging as kr
+    import vertebraflow.personalisation.kriging as kr
 
     initial = read_points(_paired(tmp_path, name="landmarks.csv"), prefix="initial_")
     path = _subject(tmp_path, {n: np.asarray(p) for n, p in paper1[1].items()})
@@ -419,7 +419,7 @@ def test_a_final_name_the_standard_lacks_is_refused_with_its_row(tmp_path, paper
 
 def test_the_names_both_give_are_used_at_least_the_six():
     """A standard with the extended set, a subject with the six and two more: eight points, exact there."""
-    from vertebraflow.landmarks_io import EXTENDED
+    from vertebraflow.io.control_points import EXTENDED
 
     rng = np.random.default_rng(4)
     names = list(LANDMARKS) + list(EXTENDED)

@@ -19,8 +19,10 @@ import SimpleITK as sitk
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vertebraflow import mesh, surface
-from vertebraflow.landmarks_io import EXTENDED, LANDMARKS
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import marching_cubes as surface
+from vertebraflow.io.control_points import EXTENDED, LANDMARKS
 from vertebraflow.personalisation.control_points import LandmarkError, detect_control_points
 
 from conftest import LUMBAR_LABELS as LABELS

@@ -7,7 +7,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from vertebraflow.landmarks_io import (
+from vertebraflow.io.control_points import (
     EXTENDED, LANDMARKS, MARKUPS_SCHEMA, MAX_FILE_BYTES, MAX_JSON_DEPTH, PAPER_NAMES, ControlPointError,
     LandmarkFileError, Landmarks, read_point_pairs, read_points, write_csv, write_markups_json,
 )
@@ -253,7 +253,7 @@ def test_missing_file_and_unknown_type(tmp_path):
 
 def test_error_hierarchy():
     assert issubclass(LandmarkFileError, ControlPointError) and issubclass(ControlPointError, ValueError)
-    from vertebraflow import kriging
+    from vertebraflow.personalisation import kriging
     assert kriging.ControlPointError is ControlPointError and kriging.LANDMARKS == LANDMARKS
 
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow import material as mat
-from vertebraflow.tetmesh import tetrahedralize
-from vertebraflow.mesh import from_polydata
+from vertebraflow.fe import material as mat
+from vertebraflow.meshing.tetmesh import tetrahedralize
+from vertebraflow.geometry.mesh import from_polydata
 
 from conftest import LUMBAR_DICOM
 
@@ -17,7 +17,7 @@ from conftest import LUMBAR_DICOM
 @pytest.fixture(scope="module")
 def lumbar_ct():
     """The bundled lumbar CT (HU, its own geometry), cropped around L3's body to stay small."""
-    from vertebraflow.dicom import read_series
+    from vertebraflow.io.dicom import read_series
 
     image, _ = read_series(LUMBAR_DICOM)
     size = image.GetSize()

@@ -8,10 +8,12 @@ import pandas as pd
 import pytest
 from scipy.spatial import Delaunay
 
-from vertebraflow import io, stages
-from vertebraflow.kriging import ControlPointError
-from vertebraflow.landmarks_io import read_points, write_csv
-from vertebraflow.spine import read_multiblock
+from vertebraflow import io
+
+from vertebraflow import stages
+from vertebraflow.personalisation.kriging import ControlPointError
+from vertebraflow.io.control_points import read_points, write_csv
+from vertebraflow.spine.model import read_multiblock
 
 # a 40 mm box standing in for a standard vertebra; LPS: +x left, -y anterior, +z superior
 CORNERS = np.array([[x, y, z] for x in (-20.0, 20.0) for y in (-20.0, 20.0) for z in (-20.0, 20.0)])

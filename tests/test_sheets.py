@@ -1,6 +1,6 @@
 import pytest
 
-from vertebraflow.sheets import SheetError, load_vertebrae
+from vertebraflow.workflow.sheets import SheetError, load_vertebrae
 
 from conftest import REPO
 

@@ -121,7 +121,7 @@ def _rule_resources() -> dict[str, tuple[int, int, int]]:
             name = block.split(":", 1)[0].strip()
             get = lambda pat: int(re.search(pat, block).group(1))  # noqa: E731
             if "mem_mb=ingest_mem_mb" in block:  # grows with the series: the bundled ones get the floor
-                from vertebraflow.dicom_checks import ingest_memory_mb
+                from vertebraflow.io.dicom_checks import ingest_memory_mb
 
                 mem = max(ingest_memory_mb(sum(f.stat().st_size for f in (REPO / "data" / "ct" / d).iterdir()) / 1e6)
                           for d in ("lumbar_ct_dicom", "thoracic_ct_dicom"))

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from vertebraflow.spine import (
+from vertebraflow.spine.model import (
     LEVELS, level_label_map, level_order, read_multiblock, stack, write_multiblock,
 )
 
@@ -54,7 +54,7 @@ def body_mesh(R, centre, res=20):
     """Ellipsoidal vertebral body 40 x 30 x 24 mm in the level's pose."""
     from vtkmodules.vtkFiltersSources import vtkSphereSource
 
-    from vertebraflow.mesh import from_polydata
+    from vertebraflow.geometry.mesh import from_polydata
 
     src = vtkSphereSource()
     src.SetRadius(1.0)
@@ -164,7 +164,7 @@ def test_write_multiblock_reads_back(tmp_path, meshes):
 
 
 def test_write_multiblock_failure_leaves_nothing(tmp_path, meshes, monkeypatch):
-    import vertebraflow.spine as spine
+    import vertebraflow.spine.model as spine
 
     def broken(path):
         raise OSError("simulated read-back failure")
@@ -180,7 +180,7 @@ def test_write_multiblock_failure_leaves_nothing(tmp_path, meshes, monkeypatch):
 def test_render_png_is_written_and_not_blank(tmp_path, meshes):
     from PIL import Image
 
-    from vertebraflow.render import render_spine
+    from vertebraflow.views.render import render_spine
 
     lms, _ = synthetic_spine()
     out = render_spine(meshes, tmp_path / "spine.png", title="synthetic", landmarks_by_level=lms)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import pdist
 
-from vertebraflow.kriging import KrigingDeformation
-from vertebraflow.landmarks_io import LANDMARKS, read_point_pairs
+from vertebraflow.personalisation.kriging import KrigingDeformation
+from vertebraflow.io.control_points import LANDMARKS, read_point_pairs
 from vertebraflow.personalisation.indices import spine_indices, vertebra_axes
 from vertebraflow.subjects import (
     apply_similarity, paper_subject_final_points, paper_subject_fit, scoliosis_demo_final_points,
@@ -85,7 +85,7 @@ def test_paper_frame_read_through_the_mapping_is_a_rotation_of_ours():
 @pytest.fixture(scope="module")
 def detected():
     """Our detected six points of L1-L5 (the bundled CT's reference label, 1 mm)."""
-    from vertebraflow import surface
+    from vertebraflow.meshing import marching_cubes as surface
     from vertebraflow.personalisation.control_points import detect_control_points
 
     out = {}

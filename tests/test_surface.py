@@ -15,7 +15,9 @@ import SimpleITK as sitk
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vertebraflow import mesh, surface
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import marching_cubes as surface
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 L3 = 29

@@ -7,8 +7,12 @@ import os
 import numpy as np
 import pytest
 
-from vertebraflow import io, mesh, tetmesh
-from vertebraflow.mesh import from_polydata
+from vertebraflow import io
+
+from vertebraflow.geometry import mesh
+
+from vertebraflow.meshing import tetmesh
+from vertebraflow.geometry.mesh import from_polydata
 
 
 def sphere(centre, radius, res=24):

@@ -8,7 +8,9 @@ import pandas as pd
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow import io, mesh
+from vertebraflow import io
+
+from vertebraflow.geometry import mesh
 
 from conftest import LUMBAR_DICOM, LUMBAR_LABEL, THORACIC_DICOM, make_workdir, snakemake
 
@@ -172,7 +174,7 @@ SUBJECTS = {"paper_subject1": ["L2"], "paper_subject2": ["L1"], "scoliosis_demo"
 
 @pytest.mark.parametrize("level", ["L1", "L2", "L3", "L4", "L5"])
 def test_landmarks_on_surface_left_is_left_superior_is_up(workflow_run, level):
-    from vertebraflow.landmarks_io import EXTENDED, LANDMARKS, read_points
+    from vertebraflow.io.control_points import EXTENDED, LANDMARKS, read_points
 
     pts = read_points(std(workflow_run, level, "landmarks.csv"))
     assert list(pts) == list(LANDMARKS) + list(EXTENDED)
@@ -196,8 +198,8 @@ def test_deformation_table_interpolates_and_keeps_tets(workflow_run):
 
 def test_personalised_vertebra_hits_the_subject_points(workflow_run):
     """The kriged standard landmarks land on the subject's final points (independent re-read)."""
-    from vertebraflow.kriging import KrigingDeformation
-    from vertebraflow.landmarks_io import read_points
+    from vertebraflow.personalisation.kriging import KrigingDeformation
+    from vertebraflow.io.control_points import read_points
 
     initial = read_points(std(workflow_run, "L2", "landmarks.csv"))
     final = read_points(workflow_run / "data/subjects/paper_subject1/L2.csv")
@@ -221,7 +223,7 @@ def test_scoliosis_demo_cobb_matches_imposed(workflow_run):
 def test_stacked_spine_files_open(workflow_run):
     import meshio
 
-    from vertebraflow.spine import read_multiblock
+    from vertebraflow.spine.model import read_multiblock
 
     base = workflow_run / "results/subjects/scoliosis_demo"
     blocks = read_multiblock(base / "spine.vtm")

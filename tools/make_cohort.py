@@ -18,7 +18,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from vertebraflow.landmarks_io import read_points, write_csv  # noqa: E402
+from vertebraflow.io.control_points import read_points, write_csv  # noqa: E402
 from vertebraflow.subjects import synthetic_cohort  # noqa: E402
 
 

@@ -10,7 +10,7 @@ paper_subject1 (L2), paper_subject2 (L1)
     points on the paper's model and final points from stereo-radiography, in the paper's
     own frame (not mm of our CT), with its names, read through the documented mapping
     (front = superior, back = inferior, the paper's left = the patient's right;
-    vertebraflow.landmarks_io.PAPER_NAMES). A similarity (Umeyama: scale, rotation,
+    vertebraflow.io.control_points.PAPER_NAMES). A similarity (Umeyama: scale, rotation,
     translation) maps the paper's initial points onto our detected points of the level
     (RMS ~5-6 mm); the subject's *displacements* (final - initial) are carried through its
     scale and rotation and added to our points (``transfer="displacement"``), so the
@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io import read_ply, write_json  # noqa: E402
-from vertebraflow.landmarks_io import LANDMARKS, read_points, write_csv  # noqa: E402
+from vertebraflow.io.control_points import LANDMARKS, read_points, write_csv  # noqa: E402
 from vertebraflow.subjects import paper_subject_fit, scoliosis_demo_final_points  # noqa: E402
 
 OUT = REPO / "data" / "subjects"
@@ -55,7 +55,7 @@ def main():
         write_json({"level": level, "transfer": "displacement", "scale_mm_per_unit": fit["s"],
                     "rms_mm": fit["rms_mm"], "reflection_rms_mm": fit["reflection_rms_mm"],
                     "left_is_left": fit["left_is_left"], "names": "paper's names read through "
-                    "vertebraflow.landmarks_io.PAPER_NAMES (front = superior, back = inferior, left <-> right)"},
+                    "vertebraflow.io.control_points.PAPER_NAMES (front = superior, back = inferior, left <-> right)"},
                    OUT / subject / "similarity.json")
         rows.append((subject, level, path))
         print(f"{subject} {level}: similarity scale {fit['s']:.3f} mm/unit, fit RMS {fit['rms_mm']:.1f} mm "

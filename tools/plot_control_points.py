@@ -18,7 +18,7 @@ sys.path.insert(0, str(REPO / "src"))
 import numpy as np  # noqa: E402
 
 from vertebraflow.io import read_ply  # noqa: E402
-from vertebraflow.landmarks_io import LANDMARKS, read_points  # noqa: E402
+from vertebraflow.io.control_points import LANDMARKS, read_points  # noqa: E402
 
 
 def main(level="L3"):

@@ -7,7 +7,7 @@ on those models (:mod:`vertebraflow.personalisation.control_points`):
 :func:`paper_subject_final_points`
     The reference paper's subject (Table 2 / Table 3, ``data/control_points/
     paper_subject{1,2}.csv``), read through the documented name mapping
-    (:data:`~vertebraflow.landmarks_io.PAPER_NAMES`: front = superior, back = inferior,
+    (:data:`~vertebraflow.io.control_points.PAPER_NAMES`: front = superior, back = inferior,
     the paper's left = the patient's right).  The paper gives initial points on *its*
     standard model and final points from stereo-radiography, both in the paper's own
     frame.  A similarity (scale, rotation, translation) is fitted mapping the paper's
@@ -27,11 +27,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .landmarks_io import LANDMARKS, Landmarks, read_point_pairs
+from vertebraflow.io.control_points import LANDMARKS, Landmarks, read_point_pairs
 from .personalisation.fits import _as_array, apply_similarity, similarity_transform  # noqa: F401 (re-exported)
 from .personalisation.indices import (axial_rotation, coronal_angle, endplate_planes, sagittal_angle,
                                       spine_indices, vertebra_axes)
-from .spine import sorted_levels
+from vertebraflow.spine.model import sorted_levels
 
 
 def _rms(a, b):

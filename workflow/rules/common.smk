@@ -4,10 +4,10 @@ from pathlib import Path
 
 from snakemake.utils import validate
 
-from vertebraflow.configuration import coerce_config
-from vertebraflow.dicom_checks import ingest_memory_mb
-from vertebraflow.failures import summarise_failures
-from vertebraflow.sheets import load_subjects, load_vertebrae
+from vertebraflow.workflow.config import coerce_config
+from vertebraflow.io.dicom_checks import ingest_memory_mb
+from vertebraflow.workflow.failures import summarise_failures
+from vertebraflow.workflow.sheets import load_subjects, load_vertebrae
 
 
 # --config key={a: true} arrives as strings and YAML 1.1 reads 1e9 as a string: coerce
@@ -40,7 +40,7 @@ def dicom_files(wildcards):
 
 
 def ingest_mem_mb(wildcards, input):
-    """The ingest job's memory grows with its series (vertebraflow.dicom_checks.ingest_memory_mb)."""
+    """The ingest job's memory grows with its series (vertebraflow.io.dicom_checks.ingest_memory_mb)."""
     return ingest_memory_mb(input.size_mb)
 
 

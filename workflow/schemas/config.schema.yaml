@@ -278,7 +278,7 @@ properties:
           false (default): the vertebrae only. true: an intervertebral disc between each two adjacent personalised
           vertebrae of a subject (levels adjacent in anatomical order), the closed volume between the upper one's
           inferior and the lower one's superior end plate, tetrahedralised by TetGen and touching neither bone
-          (results/subjects/{subject}/discs/{upper}_{lower}.vtu, discs.tsv, discs.png; vertebraflow.discs); the
+          (results/subjects/{subject}/discs/{upper}_{lower}.vtu, discs.tsv, discs.png; vertebraflow.spine.discs); the
           subject's FE files get a part disc_{upper}_{lower} per disc with spine.disc.material, and its viewer shows
           them. A pair without room for a disc (end plates overlapping, a level missing between them) is a warning
           and a discs.tsv row, not a failure. Off by default because the disc is a geometric approximation with a

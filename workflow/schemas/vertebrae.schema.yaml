@@ -26,7 +26,7 @@ properties:
     minLength: 1
     description: >
       region xmin,xmax,ymin,ymax,zmin,zmax in patient mm (LPS), used without a label map: six finite
-      numbers with min < max per axis (checked by vertebraflow.sheets.parse_crop_box); the vertebra whose
+      numbers with min < max per axis (checked by vertebraflow.workflow.sheets.parse_crop_box); the vertebra whose
       body is nearest the box centre (or seed_mm) is kept and cut from its neighbours at the discs and facet
       joints; without label_map and crop_mm the whole series is taken and its largest bone object kept
   seed_mm:

@@ -1,4 +1,4 @@
-from vertebraflow.logs import rule_logging
+from vertebraflow.workflow.logs import rule_logging
 from vertebraflow.stages import decimate
 
 with rule_logging(snakemake.log[0]):

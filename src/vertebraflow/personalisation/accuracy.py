@@ -7,7 +7,7 @@ sigma 0, 1 or 2 mm per axis on the target's points, :data:`TRIALS` seeded trials
 * ``rigid`` / ``similarity`` / ``affine``: the least-squares fit of the points
   (:mod:`.fits`), applied to every vertex;
 * ``kriging``: the dual kriging field through the points (the workflow's
-  personalisation, :class:`~vertebraflow.kriging.KrigingDeformation`);
+  personalisation, :class:`~vertebraflow.personalisation.kriging.KrigingDeformation`);
 
 with the ``six`` stereo-radiographic points or the ``extended`` set (every name both
 levels have).  The deformed source is compared with the target's ``mc.ply`` by the
@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from ..landmarks_io import LANDMARKS
+from vertebraflow.io.control_points import LANDMARKS
 from .fits import FITS
 from .surface_distance import TriangleSurface, sample_surface
 
@@ -54,7 +54,7 @@ def pairs_of_levels(levels_by_scan, all_pairs=False):
     neighbours, both directions: L1->L2, L2->L1, ...), or every ordered pair of
     different levels of a scan with ``all_pairs``.
     """
-    from ..spine import level_order, sorted_levels
+    from vertebraflow.spine.model import level_order, sorted_levels
 
     out = []
     for levels in levels_by_scan.values():
@@ -87,7 +87,7 @@ class Deformation:
     def __init__(self, method, src, dst, drift="constant", kernel="linear", nugget=0.0, prealign="rigid"):
         self.method = method
         if method == "kriging":
-            from ..kriging import KrigingDeformation
+            from vertebraflow.personalisation.kriging import KrigingDeformation
 
             self.apply = KrigingDeformation(src, dst, drift=drift, kernel=kernel, nugget=nugget,
                                             prealign=prealign, landmarks=None).apply
@@ -110,7 +110,7 @@ class Level:
     """One level prepared for the table: its surface indexed, points sampled on it."""
 
     def __init__(self, name, surface, points, samples=SAMPLES, seed=0):
-        from ..spine import level_order
+        from vertebraflow.spine.model import level_order
 
         self.vertices, self.faces = (np.asarray(a) for a in surface)
         self.name, self.points = name, points
@@ -136,7 +136,7 @@ def summary(d):
 
 def noise(names, sigma, trial, pair_index, seed=0):
     """Gaussian noise (N, 3) on the target's points, the same for every method and point set."""
-    from ..landmarks_io import ALL_NAMES
+    from vertebraflow.io.control_points import ALL_NAMES
 
     order = sorted(set(ALL_NAMES) | set(names), key=lambda n: (n not in ALL_NAMES, n))
     rng = np.random.default_rng([seed, pair_index, int(round(sigma * 1000)), trial])

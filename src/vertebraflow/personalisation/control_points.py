@@ -3,8 +3,8 @@
 ``detect_control_points(mask_image, surface=None)`` takes a binary SimpleITK mask of
 one vertebra (any spacing, origin, direction) and returns ``{name: np.array([x, y, z])}``
 in patient mm, LPS: the six stereo-radiographic points of Aubin et al. (1997) and
-Delorme et al. (2003) (:data:`~vertebraflow.landmarks_io.LANDMARKS`) and, unless
-``extended=False``, the extended set (:data:`~vertebraflow.landmarks_io.EXTENDED`).
+Delorme et al. (2003) (:data:`~vertebraflow.io.control_points.LANDMARKS`) and, unless
+``extended=False``, the extended set (:data:`~vertebraflow.io.control_points.EXTENDED`).
 Every point lies on the vertebra's surface (the marching-cubes surface of the mask, or
 the ``surface`` given).  Left is the patient's left (+x in LPS), also for a mirrored
 mask.  All directions are the vertebra's own (:mod:`.frame`: left, posterior,
@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage as ndi
 
-from ..landmarks_io import EXTENDED, LANDMARKS, Landmarks
+from vertebraflow.io.control_points import EXTENDED, LANDMARKS, Landmarks
 from .frame import (WORK_SPACING_MM, FrameGrid, LandmarkError, analyse, largest, mask_frame, prepare_mask,
                     touches_border)
 
@@ -319,17 +319,17 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
         the vertebra must contain its body and a closed (or nearly closed) arch.
     surface : (vertices, faces), optional
         The vertebra's surface in the same patient mm (e.g. from
-        :func:`vertebraflow.surface.marching_cubes`); computed from the mask if omitted.
+        :func:`vertebraflow.meshing.marching_cubes.marching_cubes`); computed from the mask if omitted.
     label : int, optional
         Use ``mask == label`` instead of ``mask != 0``.
     extended : bool
-        Also the extended set (:data:`~vertebraflow.landmarks_io.EXTENDED`).
+        Also the extended set (:data:`~vertebraflow.io.control_points.EXTENDED`).
     return_details : bool
         Return a :class:`ControlPointDetails` (points + frame, canal, pedicles, warnings).
 
     Returns
     -------
-    :class:`~vertebraflow.landmarks_io.Landmarks` (names: the six, then the extended
+    :class:`~vertebraflow.io.control_points.Landmarks` (names: the six, then the extended
     ones), or :class:`ControlPointDetails`.
 
     Raises
@@ -337,14 +337,14 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
     LandmarkError
         If the mask is empty or has no canal, no body or no pedicle.
     """
-    from .. import mesh as _mesh
+    from vertebraflow.geometry import mesh as _mesh
 
     inside, mask_float, corners, c0 = prepare_mask(mask_image, label)
     c, R, pca_used = mask_frame(mask_float, corners, c0)
     a = analyse(mask_float, c, R, corners, WORK_SPACING_MM)
 
     if surface is None:
-        from ..surface import marching_cubes
+        from vertebraflow.meshing.marching_cubes import marching_cubes
         surface = marching_cubes(mask_image, label=label)
     verts = np.asarray(surface[0], dtype=np.float64)
     faces = _mesh.orient_outward(verts, np.asarray(surface[1], dtype=np.int64))

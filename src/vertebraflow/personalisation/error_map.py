@@ -18,7 +18,7 @@ def render_error_map(vertices, faces, distance_mm, path, title="", vmax_mm=None,
     from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from ..io import atomic_output
+    from vertebraflow.io import atomic_output
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)

@@ -70,7 +70,7 @@ def similarity_transform(src, dst, allow_reflection=False):
 
 def apply_similarity(points, s, R, t):
     """``s R p + t`` for (N, 3) arrays or ``{name: (3,)}`` dicts (returns the same kind)."""
-    from ..landmarks_io import Landmarks
+    from vertebraflow.io.control_points import Landmarks
 
     if isinstance(points, dict):
         return Landmarks({n: s * R @ np.asarray(p, dtype=np.float64) + t for n, p in points.items()})

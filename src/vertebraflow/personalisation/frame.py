@@ -30,7 +30,7 @@ import numpy as np
 import SimpleITK as sitk
 from scipy import ndimage as ndi
 
-from ..surface import index_to_physical
+from vertebraflow.meshing.marching_cubes import index_to_physical
 
 #: Grid spacing (mm) of the frame-aligned analysis volume.
 WORK_SPACING_MM = 1.0

@@ -1,8 +1,8 @@
 """Plausibility of a personalisation: refuse impossible subject points, warn about odd results.
 
-Refusals (:class:`~vertebraflow.landmarks_io.ControlPointError`, naming the subject's
+Refusals (:class:`~vertebraflow.io.control_points.ControlPointError`, naming the subject's
 file and row): :func:`check_subject_points`, after the checks of
-:class:`~vertebraflow.kriging.KrigingDeformation` (coincident, collinear, coplanar,
+:class:`~vertebraflow.personalisation.kriging.KrigingDeformation` (coincident, collinear, coplanar,
 out-of-range points):
 
 * after the best similarity (rotation, scale, translation; the subject's points may
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..landmarks_io import LANDMARKS, ControlPointError
+from vertebraflow.io.control_points import LANDMARKS, ControlPointError
 from .fits import fit_affine, principal_stretches, similarity_transform
 
 #: One of the six subject points farther than this (mm) from the standard's, the similarity
@@ -51,7 +51,7 @@ def _fit(y, x):
 def check_subject_points(initial, final):
     """Refuse subject points (``final``) that no similarity brings near the standard's (``initial``).
 
-    Both are ``{name: (3,)}``; ``final`` from :func:`~vertebraflow.landmarks_io.read_points`
+    Both are ``{name: (3,)}``; ``final`` from :func:`~vertebraflow.io.control_points.read_points`
     (so its file and rows are named).  The six points are judged with the similarity
     fitted on them: their RMS residual, and each one's distance when the similarity is
     fitted on the other five (a single wrong point cannot hide in the fit); extended
@@ -140,7 +140,7 @@ def interpenetration_depth(mesh_a, mesh_b):
     VTK's ray-parity test (``vtkSelectEnclosedPoints``, ~70 us per point, so only on
     them).  Both surfaces must be closed and outward oriented.
     """
-    from ..mesh import vertex_normals
+    from vertebraflow.geometry.mesh import vertex_normals
     from .surface_distance import TriangleSurface
 
     depth = 0.0
@@ -166,7 +166,7 @@ def _enclosed(points, vertices, faces):
     from vtkmodules.vtkCommonDataModel import vtkPolyData
     from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
 
-    from ..mesh import to_polydata
+    from vertebraflow.geometry.mesh import to_polydata
 
     pts = vtkPoints()
     pts.SetData(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True))

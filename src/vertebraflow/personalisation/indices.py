@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..landmarks_io import LANDMARKS
+from vertebraflow.io.control_points import LANDMARKS
 
 #: End plate vertices: within this distance (mm) of the plate centre across the superior axis.
 ENDPLATE_RADIUS_MM = 12.0
@@ -104,7 +104,7 @@ def endplate_planes(points, surface=None):
     ``surface``: (vertices, faces) of the (personalised) vertebra; without it the rim
     points (``endplate_{plate}_{anterior,posterior,left,right}``) are used.
     """
-    from ..mesh import vertex_normals
+    from vertebraflow.geometry.mesh import vertex_normals
 
     origin, R = vertebra_axes(points)
     e_s = R[:, 2]
@@ -198,7 +198,7 @@ def spine_indices(points_by_level, surfaces_by_level=None) -> dict:
     ``points_by_level``: ``{level: {name: (3,)}}``; ``surfaces_by_level``: ``{level:
     (vertices, faces)}`` of the personalised vertebrae (else the rim points are used).
     """
-    from ..spine import canonical_level, sorted_levels
+    from vertebraflow.spine.model import canonical_level, sorted_levels
 
     if not points_by_level:
         raise ValueError("no levels given")

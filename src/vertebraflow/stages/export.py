@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import io
+from vertebraflow import io
 
 log = logging.getLogger("vertebraflow")
 
@@ -15,8 +15,8 @@ log = logging.getLogger("vertebraflow")
 def fe_standard(level, tets_path, volume_path, material_path, outputs, material=None):
     """Standard tets + HU volume -> per-element bone material (``material.vtu``) and the
     level's FE model (``.inp``, ``.msh``, ``.feb``, ``materials.tsv``), as Bonemat does."""
-    from .. import fe_export as fe
-    from ..material import MaterialLaw, map_material, write_material_vtu
+    from vertebraflow.fe import export as fe
+    from vertebraflow.fe.material import MaterialLaw, map_material, write_material_vtu
 
     cfg = material or {}
     law = MaterialLaw.from_config(cfg)
@@ -41,11 +41,11 @@ def fe_subject(subject, levels, vertebrae_dir, standard_materials, outputs, mate
     """A subject's personalised vertebrae as one FE model, one part (element set) per
     vertebra, each element with its standard model's material (``material.conserve_mass``
     scales the density by the element's volume change). ``extra_parts`` are further
-    :class:`~vertebraflow.fe_export.FEPart`; ``discs_dir`` (:func:`..subject.discs_subject`'s
+    :class:`~vertebraflow.fe.export.FEPart`; ``discs_dir`` (:func:`..subject.discs_subject`'s
     folder) adds a part ``disc_{upper}_{lower}`` per disc with the fixed ``disc_material``."""
-    from .. import fe_export as fe
-    from ..material import MaterialLaw, carry_material, read_material_vtu, tet_volumes
-    from ..spine import sorted_levels
+    from vertebraflow.fe import export as fe
+    from vertebraflow.fe.material import MaterialLaw, carry_material, read_material_vtu, tet_volumes
+    from vertebraflow.spine.model import sorted_levels
 
     cfg = material or {}
     law = MaterialLaw.from_config(cfg)
@@ -61,7 +61,7 @@ def fe_subject(subject, levels, vertebrae_dir, standard_materials, outputs, mate
         parts.append(fe.FEPart(level, nodes, tets, e, rho))
     parts += list(extra_parts)
     if discs_dir is not None:
-        from ..discs import disc_fe_parts
+        from vertebraflow.spine.discs import disc_fe_parts
 
         parts += disc_fe_parts(discs_dir, disc_material)
     model = fe.assemble(parts, n_bins=cfg.get("bins", 50), spacing=cfg.get("bin_spacing", "log"),
@@ -74,8 +74,8 @@ def fe_subject(subject, levels, vertebrae_dir, standard_materials, outputs, mate
 
 def viewer_standard(level, mc_path, cdt_path, decimated_path, landmarks_path, html_path):
     """Interactive page of one standard model: the three surfaces and its control points."""
-    from ..landmarks_io import read_points
-    from ..viewer import write_viewer
+    from vertebraflow.io.control_points import read_points
+    from vertebraflow.views.viewer import write_viewer
 
     (v, f), (cv, cf), (dv, df) = io.read_ply(mc_path), io.read_ply(cdt_path), io.read_ply(decimated_path)
     meshes = [{"name": "marching cubes", "vertices": v, "faces": f},
@@ -90,9 +90,9 @@ def viewer_standard(level, mc_path, cdt_path, decimated_path, landmarks_path, ht
 def viewer_subject(subject, levels, vertebrae_dir, control_points, html_path, discs_dir=None):
     """Interactive page of a subject's spine: each personalised vertebra and its control
     points (and its intervertebral discs, from :func:`..subject.discs_subject`'s folder)."""
-    from ..landmarks_io import read_points
-    from ..spine import sorted_levels
-    from ..viewer import write_viewer
+    from vertebraflow.io.control_points import read_points
+    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.views.viewer import write_viewer
 
     order = sorted_levels(levels)
     meshes, points = [], []
@@ -101,8 +101,8 @@ def viewer_subject(subject, levels, vertebrae_dir, control_points, html_path, di
         meshes.append({"name": level, "vertices": v, "faces": f})
         points += [{"group": level, "name": n, "position": p} for n, p in read_points(control_points[level]).items()]
     if discs_dir is not None:
-        from ..discs import disc_files
-        from ..tetmesh import boundary_surface
+        from vertebraflow.spine.discs import disc_files
+        from vertebraflow.meshing.tetmesh import boundary_surface
 
         for upper, lower, path in disc_files(discs_dir):
             v, f = boundary_surface(*io.read_vtu(path))

@@ -9,8 +9,11 @@ import time
 from pathlib import Path
 
 
-from .. import io, mesh
-from ..surface import mask_voxel_volume
+from vertebraflow import io
+
+
+from vertebraflow.geometry import mesh
+from vertebraflow.meshing.marching_cubes import mask_voxel_volume
 
 log = logging.getLogger("vertebraflow")
 
@@ -21,12 +24,12 @@ def ingest(folder, volume_path, geometry_path, series_uid=None, resample_uneven_
     """DICOM series -> ``volume.nii.gz`` (HU) + ``geometry.json`` (no patient identifiers).
 
     ``resample_uneven_slices`` / ``correct_gantry_tilt`` (config ``ingest.*``) repair a stack
-    with uneven gaps / a gantry tilt instead of refusing it (see ``vertebraflow.dicom``);
+    with uneven gaps / a gantry tilt instead of refusing it (see ``vertebraflow.io.dicom``);
     ``threads`` processes decode compressed slices. ``max_series_mb`` bounds the HU volume,
     by default what ``memory_mb`` (the job's declared memory) holds.
     """
-    from .. import dicom_checks
-    from ..dicom import read_series
+    from vertebraflow.io import dicom_checks
+    from vertebraflow.io.dicom import read_series
 
     if max_series_mb is None:
         max_series_mb = dicom_checks.series_limit_mb(memory_mb) if memory_mb else dicom_checks.DEFAULT_MAX_SERIES_MB
@@ -49,7 +52,7 @@ def ingest(folder, volume_path, geometry_path, series_uid=None, resample_uneven_
 
 def make_roi(volume_path, roi_path, label_map=None, label=None, crop_mm=None, margin_mm=10.0):
     """Crop the HU volume to one vertebra's region: label box + margin, the sheet's box, or the whole scan."""
-    from ..segmentation import region
+    from vertebraflow.segmentation import region
 
     image = io.read_image(volume_path)
     if label_map is not None:
@@ -70,7 +73,7 @@ def segment(roi_path, binary_path, multilevel_path, mask_path, table_path, summa
     ``strict`` (config ``segmentation.strict``) refuses a vertebra with quality flags
     instead of warning; either way the flags are in the summary and the job log.
     """
-    from ..segmentation import SegmentationError, segment_vertebra, segmentation_table
+    from vertebraflow.segmentation import SegmentationError, segment_vertebra, segmentation_table
 
     result = segment_vertebra(
         io.read_image(roi_path), label_map=io.read_image(label_map) if label_map is not None else None,
@@ -97,9 +100,9 @@ def segment(roi_path, binary_path, multilevel_path, mask_path, table_path, summa
 def marching_cubes(mask_path, mesh_path, stats_path, smoothing_iterations=20, passband=0.02, threads=1,
                    level=None, strict=False):
     """Isolated mask -> ``mc.ply`` with outward normals + stats (faces, vertices, seconds, topology, quality flags)."""
-    from ..segmentation import SegmentationError
-    from ..segmentation.quality import surface_flags
-    from ..surface import marching_cubes as mc
+    from vertebraflow.segmentation import SegmentationError
+    from vertebraflow.segmentation.quality import surface_flags
+    from vertebraflow.meshing.marching_cubes import marching_cubes as mc
 
     m = io.read_image(mask_path)
     t0 = time.perf_counter()
@@ -122,7 +125,7 @@ def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=7, edge_le
         engine="tetgen"):
     """Isolated mask -> contour point cloud -> surface -> TetGen CDT (``cdt.vtu``, ``cdt_surface.ply``);
     ``engine`` (config ``cdt.engine``): tetgen, with fTetWild where TetGen fails, or tetwild."""
-    from ..cdt import build_cdt
+    from vertebraflow.meshing.cdt import build_cdt
 
     m = io.read_image(mask_path)
     result = build_cdt(m, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm, quality=quality, engine=engine)
@@ -138,7 +141,7 @@ def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=7, edge_le
 
 def decimate(mesh_path, out_path, stats_path, target_vertices=500):
     """Full surface -> a few hundred vertices, watertight and manifold, with its Hausdorff error."""
-    from ..decimate import decimate as dec
+    from vertebraflow.meshing.decimate import decimate as dec
 
     v, f = io.read_ply(mesh_path)
     t0 = time.perf_counter()
@@ -167,7 +170,7 @@ def tables(levels, inputs, mesh_comparison, segmentation):
     """Cohort tables: the paper's Table 1 (+ checks) and the segmentation summary."""
     import pandas as pd  # lazily: the per-subject jobs do without its import time
 
-    from ..segmentation.quality import quality_text
+    from vertebraflow.segmentation.quality import quality_text
 
     rows, seg_rows = [], []
     for i, level in enumerate(levels):
@@ -215,8 +218,8 @@ def tables(levels, inputs, mesh_comparison, segmentation):
 
 def landmarks(mask_path, mesh_path, csv_path, mrk_path, override=None, level=None):
     """The initial control points on the standard model (the six and the extended set): detected, or the user's file."""
-    from ..landmarks_io import read_points, write_csv, write_markups_json
-    from ..personalisation.control_points import detect_control_points
+    from vertebraflow.io.control_points import read_points, write_csv, write_markups_json
+    from vertebraflow.personalisation.control_points import detect_control_points
 
     if override is not None:
         points = read_points(override)
@@ -231,8 +234,8 @@ def landmarks(mask_path, mesh_path, csv_path, mrk_path, override=None, level=Non
 
 def render_standard(level, mc_path, cdt_path, decimated_path, png_path):
     """Picture of one standard model three ways (MC, CDT boundary, decimated): anterior,
-    left lateral and superior views, VTK offscreen (:mod:`vertebraflow.render`)."""
-    from ..render import render_models
+    left lateral and superior views, VTK offscreen (:mod:`vertebraflow.views.render`)."""
+    from vertebraflow.views.render import render_models
 
     models = {"marching cubes": io.read_ply(mc_path), "CDT boundary": io.read_ply(cdt_path),
               "decimated": io.read_ply(decimated_path)}

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import io, mesh
+from vertebraflow import io
+
+from vertebraflow.geometry import mesh
 
 log = logging.getLogger("vertebraflow")
 
@@ -24,9 +26,9 @@ def personalise_level(initial_path, final_path, standard, subject, level, drift=
     (:func:`~vertebraflow.personalisation.guards.check_subject_points`). Returns
     ``(moved, stats, final_points)`` with ``moved`` shaped like ``standard``.
     """
-    from ..kriging import KrigingDeformation, self_intersections, tet_inversions
-    from ..landmarks_io import read_points
-    from ..personalisation.guards import check_subject_points, deformation_plausibility
+    from vertebraflow.personalisation.kriging import KrigingDeformation, self_intersections, tet_inversions
+    from vertebraflow.io.control_points import read_points
+    from vertebraflow.personalisation.guards import check_subject_points, deformation_plausibility
 
     initial, final = read_points(initial_path), read_points(final_path)
     field = KrigingDeformation(initial, final, drift=drift, kernel=kernel, nugget=nugget, prealign=prealign)
@@ -78,8 +80,8 @@ def personalise_subject(subject, levels, standard_paths, control_points, outputs
     ``ply``, ``png`` and ``indices``.  A bad level fails the subject with the file named;
     nothing is left half-written.
     """
-    from .. import spine
-    from ..personalisation.guards import interpenetration_depth, warnings_for
+    from vertebraflow.spine.model import model as spine
+    from vertebraflow.personalisation.guards import interpenetration_depth, warnings_for
 
     moved, rows, points = {}, {}, {}
     order = spine.sorted_levels(levels)
@@ -127,14 +129,14 @@ def stack_spine(subject, surfaces, decimated, points, outputs, plausibility=None
     subject's control points.  The indices are measured on ``surfaces``
     (:mod:`vertebraflow.personalisation.indices`).
     """
-    from .. import spine
-    from ..personalisation.indices import spine_indices
+    from vertebraflow.spine.model import model as spine
+    from vertebraflow.personalisation.indices import spine_indices
 
     levels = list(surfaces)
     spine.write_multiblock(outputs.vtm, surfaces)
     v, f, label = spine.stack(surfaces)
     io.write_ply(outputs.ply, v, f, normals=mesh.vertex_normals(v, f), point_data={"level": label})
-    from ..render import render_spine
+    from vertebraflow.views.render import render_spine
 
     render_spine(surfaces, outputs.png, landmarks_by_level=points,
                  title=f"{subject}: personalised vertebrae {', '.join(spine.sorted_levels(levels))}")
@@ -157,9 +159,9 @@ def personalisation_accuracy(levels, scans, meshes, landmark_files, table_path, 
     table (:mod:`vertebraflow.personalisation.accuracy`) and an error colour map of one
     pair (``picture_pair`` or the first pair: kriging, six points, no noise).
     """
-    from ..landmarks_io import read_points
-    from ..personalisation import accuracy
-    from ..personalisation.error_map import render_error_map
+    from vertebraflow.io.control_points import read_points
+    from vertebraflow.personalisation import accuracy
+    from vertebraflow.personalisation.error_map import render_error_map
 
     data = {lv: (io.read_ply(m), read_points(p)) for lv, m, p in zip(levels, meshes, landmark_files)}
     by_scan = {}
@@ -180,8 +182,8 @@ def personalisation_accuracy(levels, scans, meshes, landmark_files, table_path, 
     names = list(accuracy.point_names(sp, tp, "six"))
     move = accuracy.Deformation("kriging", np.array([sp[n] for n in names]), np.array([tp[n] for n in names]),
                                 **kriging).apply
-    from ..decimate import decimate
-    from ..personalisation.surface_distance import TriangleSurface
+    from vertebraflow.meshing.decimate import decimate
+    from vertebraflow.personalisation.surface_distance import TriangleSurface
 
     dv, df = decimate(sv, sf, target_vertices=min(6000, len(sv)))   # matplotlib draws 12k faces, not 40k
     moved = move(dv)
@@ -216,12 +218,12 @@ def discs_subject(subject, levels, vertebrae_dir, control_points, outputs, disc=
     adjacent personalised vertebrae in the folder ``outputs.discs``
     (``{upper}_{lower}.vtu``), one table row per consecutive pair (``outputs.table``:
     heights, volume, tet quality, or why there is none) and the spine with its discs
-    (``outputs.png``). See :mod:`vertebraflow.discs`; a pair without a disc is a warning."""
-    from ..discs import COLUMNS, build_discs, pair_name
-    from ..landmarks_io import read_points
-    from ..render import render_spine
-    from ..spine import sorted_levels
-    from ..tetmesh import boundary_surface
+    (``outputs.png``). See :mod:`vertebraflow.spine.discs`; a pair without a disc is a warning."""
+    from vertebraflow.spine.discs import COLUMNS, build_discs, pair_name
+    from vertebraflow.io.control_points import read_points
+    from vertebraflow.views.render import render_spine
+    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.meshing.tetmesh import boundary_surface
 
     cfg = disc or {}
     folder = Path(vertebrae_dir)

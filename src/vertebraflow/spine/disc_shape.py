@@ -1,7 +1,7 @@
 """The geometry of a disc: height fields cast between two bones, the outline of the
 region where both end plates face each other, and the closed surface over it.
 
-Used by :mod:`vertebraflow.discs` (which says how a disc is built). All lengths mm; a
+Used by :mod:`vertebraflow.spine.discs` (which says how a disc is built). All lengths mm; a
 *column* is a line along the disc axis through a point ``(x, y)`` of the mid-plane, in
 the disc's frame (``e1`` lateral, ``e2`` posterior, ``a`` the axis, towards the upper
 vertebra). Hand-written where no installed library does it: VTK casts one ray at a
@@ -44,7 +44,7 @@ class BoneSurface:
     def __init__(self, vertices, faces, name):
         from vtkmodules.vtkFiltersFlowPaths import vtkModifiedBSPTree
 
-        from .mesh import to_polydata
+        from vertebraflow.geometry.mesh import to_polydata
 
         self.name = name
         self.vertices = np.asarray(vertices, dtype=np.float64)

@@ -60,7 +60,7 @@ def _window(width, height):
 def _polydata(vertices, faces):
     from vtkmodules.vtkFiltersCore import vtkPolyDataNormals
 
-    from .mesh import to_polydata
+    from vertebraflow.geometry.mesh import to_polydata
 
     normals = vtkPolyDataNormals()
     normals.SetInputData(to_polydata(vertices, faces))
@@ -94,7 +94,7 @@ def _surface_actor(pd, colour, edges=False):
 def _points_actor(points, radius, colour=(0.85, 0.1, 0.1)):
     from vtkmodules.vtkFiltersSources import vtkSphereSource
 
-    from .mesh import from_polydata
+    from vertebraflow.geometry.mesh import from_polydata
 
     sphere = vtkSphereSource()
     sphere.SetRadius(radius)
@@ -183,7 +183,7 @@ def _write_png(win, path):
     from vtkmodules.vtkIOImage import vtkPNGWriter
     from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
 
-    from .io import atomic_output
+    from vertebraflow.io import atomic_output
 
     win.Render()
     grab = vtkWindowToImageFilter()
@@ -253,7 +253,7 @@ def render_spine(meshes_by_level, path, title, landmarks_by_level=None, height=1
     scale, each vertebra in its own colour with its level written beside it, and the
     control points as red spheres; ``discs`` (``{name: (vertices, faces)}``, optional)
     drawn in :data:`DISC_COLOUR`, unlabelled."""
-    from .spine import sorted_levels
+    from vertebraflow.spine.model import sorted_levels
 
     try:
         levels = sorted_levels(meshes_by_level)

@@ -1,7 +1,7 @@
 """Tetrahedral meshes of a closed surface: TetGen's constrained Delaunay (fTetWild as fallback),
 orientation, quality (dihedral angles, inverted tets) and the mesh's boundary.
 
-Arrays follow :mod:`vertebraflow.mesh`: vertices (N, 3) float64 patient mm (LPS), faces
+Arrays follow :mod:`vertebraflow.geometry.mesh`: vertices (N, 3) float64 patient mm (LPS), faces
 (M, 3) counter-clockwise seen from outside, tets (K, 4) with ``det[v1-v0, v2-v0, v3-v0] > 0``
 (VTK's VTK_TETRA convention).
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import compact
+from vertebraflow.geometry.mesh import compact
 
 # Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
 # ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the

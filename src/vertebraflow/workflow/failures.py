@@ -10,7 +10,7 @@ jobid and log, preceded by the exit (``Command ... returned non-zero exit status
 job retried with ``--retries`` that then finished (``Finished jobid: <id>``) is not a failure.
 
 The reason is the job's own ``ERROR`` record (written by
-:func:`vertebraflow.logs.rule_logging`: ``<ExceptionName>: <message>``, or the traceback's
+:func:`vertebraflow.workflow.logs.rule_logging`: ``<ExceptionName>: <message>``, or the traceback's
 last line) when its log was written in this run; a job that crashed or was killed before
 it could write one (``std::bad_alloc`` -> SIGABRT, the OOM killer's SIGKILL) still gets a
 row, with the exit as its reason. The table (rule, item, reason, exit, log) is written
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .io import write_tsv
+from vertebraflow.io import write_tsv
 
 COLUMNS = ["rule", "item", "reason", "exit", "log"]
 _ERROR = re.compile(r"^\S+ \S+ ERROR (?P<logger>[^:\s]+): (?P<text>.*)$")
@@ -160,7 +160,7 @@ def failures(snakemake_log, workdir=".", log_dir="results/logs"):
 
     When that log lists no jobs (``--quiet``), the job logs under ``log_dir`` written
     during the run are used instead: a log with an ERROR record, or without the success
-    record ``done in`` of :func:`vertebraflow.logs.rule_logging`, is a failed job.
+    record ``done in`` of :func:`vertebraflow.workflow.logs.rule_logging`, is a failed job.
     """
     text = Path(snakemake_log).read_text(errors="replace")
     since = run_started(snakemake_log)

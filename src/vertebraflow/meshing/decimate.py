@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from . import mesh as _mesh
+from vertebraflow.geometry import mesh as _mesh
 
 DEFAULT_TARGET_VERTICES = 500
 

@@ -3,8 +3,8 @@
 Everything downstream (thresholds in HU, meshes in mm) trusts this stage, so it
 refuses anything it cannot represent exactly -- mixed series, missing or uneven
 slices, gantry tilt, multi-frame objects, non-CT objects, numbers that are not
-finite or impossible (``vertebraflow.dicom_checks``), files that declare more
-pixels than the job may hold (``vertebraflow.dicom_header``: checked before any
+finite or impossible (``vertebraflow.io.dicom_checks``), files that declare more
+pixels than the job may hold (``vertebraflow.io.dicom_header``: checked before any
 pixel data or deflated dataset is inflated) -- instead of guessing.
 Geometry is taken from Image Position/Orientation (Patient) only, in LPS
 millimetres, the frame SimpleITK uses; slice order comes from the positions,
@@ -19,7 +19,7 @@ LOCALIZER). An image of another orientation that is *not* flagged as a
 localiser is refused, since it cannot be told apart from a broken series.
 
 All geometry problems of a stack are reported together, most basic first
-(``vertebraflow.dicom_stack``): slices at the same position, gantry tilt, uneven
+(``vertebraflow.io.dicom_stack``): slices at the same position, gantry tilt, uneven
 gaps. Two of them can be repaired on request:
 
 - gantry tilt with ``correct_tilt=True`` (``ingest.correct_gantry_tilt``): each
@@ -46,13 +46,13 @@ import numpy as np
 from pydicom.errors import InvalidDicomError
 from pydicom.uid import UID
 
-from . import dicom_checks as checks
-from .dicom_header import HEADER_MAX_BYTES, DicomError, check_codestream_size, read_dataset_bounded, read_header
-from .dicom_stack import MAX_TILT_DEG, TILT_METHOD, check_stack, correct_tilt as shear_correct, resample_uniform
+from vertebraflow.io import dicom_checks as checks
+from vertebraflow.io.dicom_header import HEADER_MAX_BYTES, DicomError, check_codestream_size, read_dataset_bounded, read_header
+from vertebraflow.io.dicom_stack import MAX_TILT_DEG, TILT_METHOD, check_stack, correct_tilt as shear_correct, resample_uniform
 
 __all__ = ["DicomError", "read_series", "resample_uniform", "paper_point_cloud_coordinates", "MAX_TILT_DEG"]
 
-logger = logging.getLogger("vertebraflow.dicom")
+logger = logging.getLogger("vertebraflow.io.dicom")
 
 DICOMDIR_SOP_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
 CT_IMAGE_SOP_CLASS = "1.2.840.10008.5.1.4.1.1.2"  # CT Image Storage (one slice per file)
@@ -79,10 +79,10 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
         threads would not help); 1 decodes in this process.
     correct_tilt : bool
         Resample a gantry-tilted (sheared) stack onto an orthogonal grid instead of
-        refusing it (``vertebraflow.dicom_stack.correct_tilt``).
+        refusing it (``vertebraflow.io.dicom_stack.correct_tilt``).
     max_slice_mb, max_series_mb : float
         Limits on one file's declared decoded pixels and on the series' HU volume
-        (MB), checked before anything is decoded (``vertebraflow.dicom_checks``).
+        (MB), checked before anything is decoded (``vertebraflow.io.dicom_checks``).
     keep_description : bool
         Copy the free-text SeriesDescription into the geometry (off: de-identification).
 

@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from . import mesh as _mesh
+from vertebraflow.geometry import mesh as _mesh
 
 #: Windowed-sinc defaults chosen by measurement on the reference label map (L1..L5 and
 #: S1/T12 at 3 mm, L3 at 0.5 mm) and synthetic shapes.  Slicer's default (smoothing

@@ -70,7 +70,7 @@ def page(title, meshes, points=(), subtitle="", max_faces=30000):
 
 def write_viewer(path, title, meshes, points=(), subtitle="", max_faces=30000):
     """Write :func:`page` atomically; returns the path."""
-    from .io import atomic_output
+    from vertebraflow.io import atomic_output
 
     text = page(title, meshes, points, subtitle=subtitle, max_faces=max_faces)
     with atomic_output(path) as tmp:

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from .dicom_header import DicomError, declared_pixel_bytes, mb
+from vertebraflow.io.dicom_header import DicomError, declared_pixel_bytes, mb
 
 PIXEL_SPACING_MM = (1e-3, 100.0)   # micro-CT to the coarsest scout; outside: a broken header
 POSITION_LIMIT_MM = 1e5            # 100 m from the scanner's origin

@@ -4,7 +4,7 @@ For each pair of adjacent levels (``L1``/``L2`` ...) the disc is the gap between
 upper vertebra's inferior end plate and the lower one's superior end plate, filled
 with quality tetrahedra. All in patient mm, LPS, as every mesh of the workflow.
 
-How (:func:`build_disc`; the geometry in :mod:`vertebraflow.disc_shape`):
+How (:func:`build_disc`; the geometry in :mod:`vertebraflow.spine.disc_shape`):
 
 1. **Frame.** The end plate planes of both vertebrae
    (:func:`~vertebraflow.personalisation.indices.endplate_planes`): the disc axis ``a``
@@ -35,7 +35,7 @@ How (:func:`build_disc`; the geometry in :mod:`vertebraflow.disc_shape`):
    leave slivers and non-manifold edges where they nearly touch, and a hull that
    bridges the end plates' concavities) and over a ruled surface between the two
    plates' outlines (which needs two matching outlines of irregular vertex patches).
-5. **Tets.** TetGen as for the vertebrae (:func:`vertebraflow.tetmesh.tetrahedralize`,
+5. **Tets.** TetGen as for the vertebrae (:func:`vertebraflow.meshing.tetmesh.tetrahedralize`,
    ``pq1.5/15o/150``), positively oriented. Every node is then checked against every
    closed surface of both vertebrae (VTK's ray-parity ``vtkSelectEnclosedPoints``);
    a node inside the bone refuses the disc (:class:`DiscError`).
@@ -50,7 +50,7 @@ import logging
 
 import numpy as np
 
-from .disc_shape import (MIN_THICKNESS_MM, BoneSurface, ColumnGrid, DiscError, cast_columns, disc_surface, outline,
+from vertebraflow.spine.disc_shape import (MIN_THICKNESS_MM, BoneSurface, ColumnGrid, DiscError, cast_columns, disc_surface, outline,
                          polygon_area)
 
 log = logging.getLogger("vertebraflow")
@@ -76,7 +76,7 @@ def pair_name(upper, lower):
 def disc_frame(upper_points, upper_surface, lower_points, lower_surface):
     """``(origin, R, plates)``: mid-plane origin, ``R`` columns ``e1, e2, a`` (a = disc axis,
     towards the upper vertebra), and both end plates (``endplate_planes`` entries)."""
-    from .personalisation.indices import endplate_planes, vertebra_axes
+    from vertebraflow.personalisation.indices import endplate_planes, vertebra_axes
 
     up = endplate_planes(upper_points, upper_surface)["inferior"]
     lo = endplate_planes(lower_points, lower_surface)["superior"]
@@ -93,7 +93,7 @@ def disc_frame(upper_points, upper_surface, lower_points, lower_surface):
 
 
 def _enclosed(points, surface):
-    from .personalisation.guards import _enclosed as enclosed
+    from vertebraflow.personalisation.guards import _enclosed as enclosed
 
     return enclosed(points, surface.vertices, surface.faces)
 
@@ -108,8 +108,8 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
     keeps ``gap_mm`` from each end plate and ``inset_mm`` (plus the outline's rounding)
     inside the rim. Raises :class:`DiscError` when there is no room for it.
     """
-    from .tetmesh import tet_quality, tetrahedralize
-    from .mesh import is_closed_manifold, signed_volume, surface_area
+    from vertebraflow.meshing.tetmesh import tet_quality, tetrahedralize
+    from vertebraflow.geometry.mesh import is_closed_manifold, signed_volume, surface_area
 
     name = pair_name(upper["level"], lower["level"])
     try:
@@ -192,7 +192,7 @@ COLUMNS = ["disc", "upper", "lower", "status", "reason", "nodes", "tetrahedra", 
 def adjacent_pairs(levels):
     """``[(upper, lower, reason)]`` of consecutive levels (anatomical order); ``reason`` is
     None for adjacent levels, else why they get no disc (a level missing between them)."""
-    from .spine import LEVELS, canonical_level, level_order, sorted_levels
+    from vertebraflow.spine.model import LEVELS, canonical_level, level_order, sorted_levels
 
     order = sorted_levels(levels)
     out = []
@@ -238,7 +238,7 @@ def disc_files(folder):
     """``[(upper, lower, path)]`` of the ``{upper}_{lower}.vtu`` in a discs folder, cranial first."""
     from pathlib import Path
 
-    from .spine import level_order
+    from vertebraflow.spine.model import level_order
 
     out = []
     for path in Path(folder).glob("*.vtu"):
@@ -250,10 +250,10 @@ def disc_files(folder):
 
 
 def disc_fe_parts(folder, material=None):
-    """One :class:`~vertebraflow.fe_export.FEPart` per disc of a discs folder, named
+    """One :class:`~vertebraflow.fe.export.FEPart` per disc of a discs folder, named
     ``disc_{upper}_{lower}``, with the fixed ``material`` (default :data:`DEFAULT_MATERIAL`)."""
-    from . import io
-    from .fe_export import FEPart
+    from vertebraflow import io
+    from vertebraflow.fe.export import FEPart
 
     mat = {**DEFAULT_MATERIAL, **(material or {})}
     return [FEPart(f"disc_{pair_name(u, lo)}", *io.read_vtu(path), material=mat) for u, lo, path in disc_files(folder)]

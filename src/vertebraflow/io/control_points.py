@@ -25,7 +25,7 @@ reflection fits them (14.3-15.1 mm for any rotation) when they are not
 
 Points come back as a :class:`Landmarks` dict ``{name: np.array([x, y, z])}`` (LPS,
 mm) that also remembers its file and where each point is in it, so that later
-checks (:mod:`vertebraflow.kriging`) can name the file and row of a bad point.
+checks (:mod:`vertebraflow.personalisation.kriging`) can name the file and row of a bad point.
 
 Every problem is a :class:`LandmarkFileError` (a :class:`ControlPointError`, a
 ``ValueError``) whose one-line message names the file, the row (CSV: the row number a
@@ -36,7 +36,7 @@ nested deeper than :data:`MAX_JSON_DEPTH` and files with more than
 :data:`MAX_POINTS` points are refused before they are parsed.
 
 This module depends on numpy only, so the error classes and :data:`LANDMARKS` live
-here and :mod:`vertebraflow.kriging` re-exports them (no circular import).
+here and :mod:`vertebraflow.personalisation.kriging` re-exports them (no circular import).
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_output
+from vertebraflow.io import atomic_output
 
 #: The six stereo-radiographic control points per vertebra (Aubin et al. 1997), in the
 #: order files are written: centres of the superior and inferior end plates, superior

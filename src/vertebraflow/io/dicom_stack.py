@@ -14,7 +14,7 @@ them in one message, each naming the config key that repairs it:
   GantryDetectorTilt with vendor-specific sign rules, so it is right whatever the
   vendor. The result is an orthogonal grid on the slice plane's axes; the anatomy stays
   where it was in patient space.
-- ``ingest.resample_uneven_slices`` (:func:`resample_uniform`, see ``vertebraflow.dicom``).
+- ``ingest.resample_uneven_slices`` (:func:`resample_uniform`, see ``vertebraflow.io.dicom``).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dicom_header import DicomError
+from vertebraflow.io.dicom_header import DicomError
 
 MAX_TILT_DEG = 0.5                   # stacking direction vs. slice normal
 GAP_RTOL, GAP_ATOL_MM = 0.01, 0.01   # allowed deviation of a slice gap

@@ -29,7 +29,7 @@ above in the paper's sign convention, used by the tests to check the SciPy fit.
 
 Control points are checked before solving (:mod:`vertebraflow.personalisation.point_checks`)
 and every problem is a :class:`ControlPointError` naming the file and row of the point
-at fault (when the points were read with :mod:`vertebraflow.landmarks_io`); an
+at fault (when the points were read with :mod:`vertebraflow.io.control_points`); an
 ill-conditioned result names the initial points' file when the system's matrix (built
 from them alone) is ill-conditioned, else the final points' file.
 """
@@ -37,12 +37,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .landmarks_io import LANDMARKS, ControlPointError, Landmarks  # noqa: F401  (re-exported)
-from .personalisation.point_checks import MAX_COORDINATE_MM  # noqa: F401  (re-exported)
-from .personalisation.point_checks import PointSet as _PointSet
-from .personalisation.point_checks import check_flat as _check_flat
-from .personalisation.point_checks import check_points as _check_points
-from .personalisation.point_checks import coerce_pair as _coerce_pair
+from vertebraflow.io.control_points import LANDMARKS, ControlPointError, Landmarks  # noqa: F401  (re-exported)
+from vertebraflow.personalisation.point_checks import MAX_COORDINATE_MM  # noqa: F401  (re-exported)
+from vertebraflow.personalisation.point_checks import PointSet as _PointSet
+from vertebraflow.personalisation.point_checks import check_flat as _check_flat
+from vertebraflow.personalisation.point_checks import check_points as _check_points
+from vertebraflow.personalisation.point_checks import coerce_pair as _coerce_pair
 
 __all__ = [
     "LANDMARKS", "ControlPointError", "KrigingDeformation", "direct_kriging_solve",
@@ -242,7 +242,7 @@ class KrigingDeformation:
         self.prealign = prealign
         self.pre_A, self.pre_t = np.eye(3), np.zeros(3)
         if prealign != "none":
-            from .personalisation.fits import fit_rigid, fit_similarity
+            from vertebraflow.personalisation.fits import fit_rigid, fit_similarity
 
             try:
                 self.pre_A, self.pre_t = (fit_rigid if prealign == "rigid" else fit_similarity)(

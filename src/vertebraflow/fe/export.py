@@ -8,9 +8,9 @@ element set named after it. Elements are ordered by part, then by material, so e
 block and one ``<SolidDomain>`` per pair) and which keeps element numbers equal in the
 three files.
 
-Bone parts carry a modulus and density per element (:mod:`vertebraflow.material`);
+Bone parts carry a modulus and density per element (:mod:`vertebraflow.fe.material`);
 their elements are binned into materials over the whole model
-(:func:`~vertebraflow.material.bin_materials`), so neighbouring vertebrae of a spine
+(:func:`~vertebraflow.fe.material.bin_materials`), so neighbouring vertebrae of a spine
 share one material table. A part may instead name a fixed material (``FEPart.material``,
 e.g. a disc's), which is written as it is and never binned with bone.
 
@@ -25,7 +25,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .material import bin_materials, tet_volumes
+from vertebraflow.fe.material import bin_materials, tet_volumes
 
 #: g/cm^3 -> tonne/mm^3
 DENSITY_TO_TONNE_MM3 = 1e-9
@@ -154,7 +154,7 @@ def write_abaqus(model: FEModel, path, heading="vertebraflow"):
     mesh and sets; the material keywords, which meshio does not know, are appended)."""
     import meshio
 
-    from .io import atomic_output
+    from vertebraflow.io import atomic_output
 
     cell_sets = {name: [model.part_elements(name)] for name in model.part_names}
     for j, m in enumerate(model.materials):
@@ -185,7 +185,7 @@ def write_gmsh(model: FEModel, path):
     """
     import meshio
 
-    from .io import atomic_output
+    from vertebraflow.io import atomic_output
 
     e = np.array([m["modulus_mpa"] for m in model.materials])[model.element_material]
     rho = np.array([m["density_g_cm3"] for m in model.materials])[model.element_material]
@@ -208,7 +208,7 @@ def write_febio(model: FEModel, path, time_steps=10, step_size=0.1):
     and a ``NodeSet`` per part), MeshDomains (a ``SolidDomain`` per block) and Output.
     Boundary conditions and loads are the user's to add. Written as text (a few
     hundred thousand elements), checked by parsing in the tests."""
-    from .io import atomic_output
+    from vertebraflow.io import atomic_output
 
     out = ['<?xml version="1.0" encoding="ISO-8859-1"?>',
            '<febio_spec version="4.0">',
@@ -254,7 +254,7 @@ MATERIAL_COLUMNS = ["material", "number", "modulus_mpa", "density_g_cm3", "poiss
 
 def write_materials_tsv(model: FEModel, path):
     """One row per material (its number is the Gmsh elementary entity and FEBio id)."""
-    from .io import write_rows_tsv
+    from vertebraflow.io import write_rows_tsv
 
     rows = [{"material": m["name"], "number": j, **{k: m.get(k) for k in MATERIAL_COLUMNS[2:]}}
             for j, m in enumerate(model.materials, start=1)]

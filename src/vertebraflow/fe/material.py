@@ -270,7 +270,7 @@ MATERIAL_ARRAYS = ("hu", "density_g_cm3", "modulus_mpa", "floored")
 
 def write_material_vtu(path, nodes, tets, material):
     """The tets with their per-element material as cell arrays (ParaView colours by them)."""
-    from .io import write_vtu
+    from vertebraflow.io import write_vtu
 
     write_vtu(path, nodes, tets, cell_data={k: np.asarray(material[k], dtype=np.float64) for k in MATERIAL_ARRAYS})
 
@@ -280,7 +280,7 @@ def read_material_vtu(path):
     from vtkmodules.util.numpy_support import vtk_to_numpy
     from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
-    from .io import read_vtu
+    from vertebraflow.io import read_vtu
 
     nodes, tets = read_vtu(path)
     reader = vtkXMLUnstructuredGridReader()

@@ -100,7 +100,7 @@ def _multiblock(meshes_by_level):
     from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet, vtkMultiBlockDataSet
 
-    from .mesh import to_polydata
+    from vertebraflow.geometry.mesh import to_polydata
 
     items = _meshes(meshes_by_level)
     mb = vtkMultiBlockDataSet()
@@ -120,7 +120,7 @@ def read_multiblock(path_vtm) -> dict:
     from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet
     from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataReader
 
-    from .mesh import from_polydata
+    from vertebraflow.geometry.mesh import from_polydata
 
     path_vtm = Path(path_vtm)
     if not path_vtm.is_file():

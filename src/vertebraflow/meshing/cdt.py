@@ -10,11 +10,11 @@ surfaces measures the difference between the methods rather than a copy of one.
 2. :func:`surface_from_point_cloud` connects the oriented cloud into a closed
    2-manifold (screened Poisson) and remeshes it isotropically into well-shaped,
    near-Delaunay triangles.
-3. :func:`~vertebraflow.tetmesh.tetrahedralize` fills the surface with TetGen's constrained, quality
+3. :func:`~vertebraflow.meshing.tetmesh.tetrahedralize` fills the surface with TetGen's constrained, quality
    Delaunay tetrahedralization (``p`` keeps the surface as a PLC, ``q`` bounds the
    radius-edge ratio).
 
-Arrays follow :mod:`vertebraflow.mesh`: vertices (N, 3) float64 patient mm (LPS),
+Arrays follow :mod:`vertebraflow.geometry.mesh`: vertices (N, 3) float64 patient mm (LPS),
 faces (M, 3) counter-clockwise seen from outside, tets (K, 4) with
 ``det[v1-v0, v2-v0, v3-v0] > 0`` (VTK's VTK_TETRA convention).
 """
@@ -24,9 +24,9 @@ import time
 
 import numpy as np
 
-from .mesh import compact, is_closed_manifold, orient_outward, signed_volume
-from .tetmesh import boundary_surface, tet_quality, tet_volumes, tetrahedralize_surface
-from .surface import index_to_physical as _index_to_physical
+from vertebraflow.geometry.mesh import compact, is_closed_manifold, orient_outward, signed_volume
+from vertebraflow.meshing.tetmesh import boundary_surface, tet_quality, tet_volumes, tetrahedralize_surface
+from vertebraflow.meshing.marching_cubes import index_to_physical as _index_to_physical
 
 # --------------------------------------------------------------------------- geometry
 def _image_geometry(image):
@@ -340,7 +340,7 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     """Mask -> contour cloud -> surface -> constrained Delaunay tets, with timings.
 
     Parameters are those of :func:`contour_point_cloud`,
-    :func:`surface_from_point_cloud` and :func:`~vertebraflow.tetmesh.tetrahedralize`, except that
+    :func:`surface_from_point_cloud` and :func:`~vertebraflow.meshing.tetmesh.tetrahedralize`, except that
     ``poisson_depth=None`` picks :func:`auto_poisson_depth` for the remesh's target
     edge ``edge_length_mm``, not the voxel (7 for a lumbar vertebra at 1 mm edges, on
     a 1 mm or a 0.5 mm grid: the voxel-based depth 8 at 0.5 mm made the CDT take
@@ -359,7 +359,7 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     1st-percentile dihedral of ~21 deg (per-tet minimum ~14.5 deg) and ~4-5 s on
     a shared 2-core machine.
 
-    ``engine`` ``'tetgen'`` (default) uses :func:`~vertebraflow.tetmesh.tetrahedralize` and, if TetGen fails
+    ``engine`` ``'tetgen'`` (default) uses :func:`~vertebraflow.meshing.tetmesh.tetrahedralize` and, if TetGen fails
     on the surface, :func:`tetrahedralize_tetwild` instead (``stats['engine']`` says
     which ran, ``stats['tetgen_error']`` why); ``'tetwild'`` uses fTetWild directly, with
     ``tetwild_edge_length_mm`` as its target edge (None: fTetWild's default) and
@@ -437,8 +437,8 @@ def write_cdt(result, surface_path=None, volume_path=None):
     The VTU carries each tet's signed volume (``volume_mm3``) so quality can be
     inspected in ParaView without recomputation.
     """
-    from .io import write_ply, write_vtu
-    from .mesh import vertex_normals
+    from vertebraflow.io import write_ply, write_vtu
+    from vertebraflow.geometry.mesh import vertex_normals
 
     if surface_path is not None:
         v, f = result["surface_vertices"], result["surface_faces"]

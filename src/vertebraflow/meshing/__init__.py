@@ -1,0 +1,1 @@
+"""Surfaces and volumes from a mask: marching cubes, constrained Delaunay (TetGen/fTetWild), decimation."""

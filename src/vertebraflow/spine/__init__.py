@@ -1,0 +1,1 @@
+"""The stacked spine: level order, the multiblock model, intervertebral discs."""

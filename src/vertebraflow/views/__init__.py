@@ -1,0 +1,1 @@
+"""What a user looks at: offscreen VTK renderings and the self-contained 3D viewer page."""

@@ -1,0 +1,1 @@
+"""The workflow around the algorithms: config coercion, sample sheets, rule logs, failed.tsv."""
