@@ -1,7 +1,7 @@
 """Compare two ``results/`` trees: are the outputs of a refactor bitwise the same?
 
 Meshes, masks, FE files, pictures and viewers must be byte-identical. Tables
-(``.tsv``) and sidecars (``.json``) are compared with every ``*seconds`` column or
+(``.tsv``) and sidecars (``.json``) are compared with every ``seconds*`` or ``*seconds`` column or
 key removed, since timings differ between any two runs. Logs, benchmark files and
 Snakemake's own bookkeeping are skipped.
 
@@ -20,9 +20,13 @@ SKIP_PARTS = {"logs", "benchmarks"}
 SKIP_SUFFIXES = {".log", ".snakemake_timestamp"}
 
 
+def _timing(name: str) -> bool:
+    return name.startswith("seconds") or name.endswith("seconds")
+
+
 def _timeless(value):
     if isinstance(value, dict):
-        return {k: _timeless(v) for k, v in value.items() if not k.endswith("seconds")}
+        return {k: _timeless(v) for k, v in value.items() if not _timing(k)}
     if isinstance(value, list):
         return [_timeless(v) for v in value]
     return value
@@ -35,7 +39,7 @@ def _content(path: Path) -> str:
         rows = list(csv.reader(io.StringIO(path.read_text()), delimiter="\t"))
         if not rows:
             return ""
-        keep = [i for i, name in enumerate(rows[0]) if not name.endswith("seconds")]
+        keep = [i for i, name in enumerate(rows[0]) if not _timing(name)]
         return "\n".join("\t".join(r[i] for i in keep if i < len(r)) for r in rows)
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

@@ -80,7 +80,7 @@ def personalise_subject(subject, levels, standard_paths, control_points, outputs
     ``ply``, ``png`` and ``indices``.  A bad level fails the subject with the file named;
     nothing is left half-written.
     """
-    from vertebraflow.spine.model import model as spine
+    from vertebraflow.spine import model as spine
     from vertebraflow.personalisation.guards import interpenetration_depth, warnings_for
 
     moved, rows, points = {}, {}, {}
@@ -129,7 +129,7 @@ def stack_spine(subject, surfaces, decimated, points, outputs, plausibility=None
     subject's control points.  The indices are measured on ``surfaces``
     (:mod:`vertebraflow.personalisation.indices`).
     """
-    from vertebraflow.spine.model import model as spine
+    from vertebraflow.spine import model as spine
     from vertebraflow.personalisation.indices import spine_indices
 
     levels = list(surfaces)
