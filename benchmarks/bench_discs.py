@@ -30,7 +30,7 @@ sys.path.insert(0, str(REPO / "src"))
 from vertebraflow import io  # noqa: E402
 
 from vertebraflow.geometry import mesh
-from vertebraflow.meshing.tetmesh import boundary_surface  # noqa: E402
+from vertebraflow.geometry.tets import boundary_surface  # noqa: E402
 from vertebraflow.spine.discs import build_discs  # noqa: E402
 from vertebraflow.io.control_points import read_points  # noqa: E402
 

@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io.dicom import read_series  # noqa: E402
+from vertebraflow.geometry.image import index_to_physical  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.meshing.marching_cubes import enable_vtk_threads, marching_cubes  # noqa: E402
 
@@ -58,7 +59,7 @@ def stages(mask):
     contour = surface._discrete_flying_edges(padded, tuple(lo[::-1].astype(float) - 1.0))
     t3 = time.perf_counter()
     points, _ = surface._from_contour(contour)
-    surface.index_to_physical(mask, points)
+    index_to_physical(mask, points)
     t4 = time.perf_counter()
     out["crop+pad"], out["specks+cavities"], out["flying edges"], out["to mm"] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
     return out

@@ -34,6 +34,7 @@ from vertebraflow import io
 
 from vertebraflow.geometry import mesh
 
+from vertebraflow.geometry.tets import boundary_surface, tet_quality
 from vertebraflow.meshing import tetmesh
 
 
@@ -56,8 +57,8 @@ def measure(engine, sv, sf, tetwild_mm):
         nodes, tets = tetmesh.tetrahedralize_tetwild(sv, sf, edge_length_mm=tetwild_mm, threads=1)
         raw_inverted = None  # re-oriented inside; pytetwild returns them all negative
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    q = tetmesh.tet_quality(nodes, tets)
-    bv, bf = tetmesh.boundary_surface(nodes, tets)
+    q = tet_quality(nodes, tets)
+    bv, bf = boundary_surface(nodes, tets)
     d = mesh.hausdorff((bv, bf), (sv, sf))
     return {
         "engine": engine, "seconds": wall, "cpu_seconds": cpu, "tets": q["tetrahedra"], "nodes": len(nodes),

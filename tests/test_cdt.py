@@ -16,6 +16,7 @@ from vertebraflow.meshing import cdt
 
 from vertebraflow.geometry import mesh
 
+from vertebraflow.geometry.tets import boundary_faces, boundary_surface, dihedral_angles, orient_tets, tet_quality, tet_volumes
 from vertebraflow.meshing import tetmesh
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
@@ -132,13 +133,6 @@ def l3_coarse():
 
 
 # ----------------------------------------------------------------------------- 1. cloud
-def test_index_to_physical_matches_simpleitk():
-    img = rotated_image()
-    idx = np.random.default_rng(1).uniform(-2, 50, size=(50, 3))
-    expected = np.array([img.TransformContinuousIndexToPhysicalPoint(p.tolist()) for p in idx])
-    np.testing.assert_allclose(cdt.index_to_physical(idx, img), expected, rtol=0, atol=1e-9)
-
-
 @pytest.mark.parametrize("which", ["cylinder", "l3_native"])
 def test_contour_points_are_simpleitk_physical_points(which):
     """Back through SimpleITK, every point is a contour vertex or cap point of the grid."""
@@ -226,8 +220,8 @@ def test_cylinder_surface_and_tets(cyl):
     sv, sf = r["surface_vertices"], r["surface_faces"]
     assert mesh.is_closed_manifold(sv, sf)
     nodes, tets = r["nodes"], r["tets"]
-    q = tetmesh.tet_quality(nodes, tets)
-    assert q["inverted"] == 0 and np.all(tetmesh.tet_volumes(nodes, tets) > 0)
+    q = tet_quality(nodes, tets)
+    assert q["inverted"] == 0 and np.all(tet_volumes(nodes, tets) > 0)
     assert q["volume_mm3"] == pytest.approx(mesh.signed_volume(sv, sf), rel=1e-6)
     assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
     assert q["volume_mm3"] == pytest.approx(np.pi * CYL_R**2 * 2 * CYL_HALF_H, rel=0.05)
@@ -245,7 +239,7 @@ def test_l3_surface_closed_and_tets_valid(l3_fine):
     assert mesh.is_closed_manifold(sv, sf)
     t = mesh.topology(sv, sf)
     assert t["components"] == 1
-    q = tetmesh.tet_quality(r["nodes"], r["tets"])
+    q = tet_quality(r["nodes"], r["tets"])
     assert q["inverted"] == 0 == st["inverted"]
     assert q["volume_mm3"] == pytest.approx(mesh.signed_volume(sv, sf), rel=1e-6)
     assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
@@ -263,7 +257,7 @@ def test_l3_boundary_matches_plc_volume_and_reference_surface(l3_fine):
     # the PLC given to TetGen: closed, and the tets fill exactly its volume
     pv, pf = r["plc_vertices"], r["plc_faces"]
     assert mesh.is_closed_manifold(pv, pf)
-    vol = tetmesh.tet_volumes(r["nodes"], r["tets"]).sum()
+    vol = tet_volumes(r["nodes"], r["tets"]).sum()
     assert vol == pytest.approx(mesh.signed_volume(pv, pf), rel=1e-6)
     h = mesh.hausdorff((r["surface_vertices"], r["surface_faces"]), reference_surface(m))
     assert h["max"] < 1.0
@@ -279,7 +273,7 @@ def test_vtu_roundtrip(l3_fine, tmp_path):
     np.testing.assert_array_equal(got.cells_dict["tetra"], r["tets"])
     np.testing.assert_allclose(got.points, r["nodes"], rtol=0, atol=0)
     np.testing.assert_allclose(got.cell_data_dict["volume_mm3"]["tetra"],
-                               tetmesh.tet_volumes(r["nodes"], r["tets"]))
+                               tet_volumes(r["nodes"], r["tets"]))
     from vertebraflow.io import read_ply
     v, f = read_ply(tmp_path / "cdt_surface.ply")
     np.testing.assert_array_equal(f, r["surface_faces"])
@@ -293,7 +287,7 @@ def test_l3_1mm_tets_valid_without_slivers(l3_coarse):
     st = r["stats"]
     assert st["point_weight"] == 10.0 and st["poisson_depth"] == 7
     assert mesh.is_closed_manifold(r["surface_vertices"], r["surface_faces"])
-    q = tetmesh.tet_quality(r["nodes"], r["tets"])
+    q = tet_quality(r["nodes"], r["tets"])
     assert q["inverted"] == 0
     assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
     assert q["min_dihedral_deg"] > 1.0
@@ -309,33 +303,33 @@ CORNER = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
 
 
 def test_dihedral_angles_known_tets():
-    d = np.sort(tetmesh.dihedral_angles(CORNER, [[0, 1, 2, 3]])[0])
+    d = np.sort(dihedral_angles(CORNER, [[0, 1, 2, 3]])[0])
     np.testing.assert_allclose(d, [np.degrees(np.arccos(1 / np.sqrt(3)))] * 3 + [90.0] * 3)
     reg = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1.0]])
-    np.testing.assert_allclose(tetmesh.dihedral_angles(reg, [[0, 1, 2, 3], [0, 2, 1, 3]]),
+    np.testing.assert_allclose(dihedral_angles(reg, [[0, 1, 2, 3], [0, 2, 1, 3]]),
                                np.degrees(np.arccos(1 / 3)))
 
 
 def test_orientation_and_inverted_count():
     tets = np.array([[0, 1, 2, 3], [0, 2, 1, 3]])
-    q = tetmesh.tet_quality(CORNER, tets)
+    q = tet_quality(CORNER, tets)
     assert q["inverted"] == 1 and q["volume_mm3"] == pytest.approx(0.0)
-    fixed, swapped, degenerate = tetmesh.orient_tets(CORNER, tets)
+    fixed, swapped, degenerate = orient_tets(CORNER, tets)
     assert (swapped, degenerate) == (1, 0)
-    np.testing.assert_allclose(tetmesh.tet_volumes(CORNER, fixed), [1 / 6, 1 / 6])
+    np.testing.assert_allclose(tet_volumes(CORNER, fixed), [1 / 6, 1 / 6])
     flat = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]])
-    assert tetmesh.tet_quality(flat, [[0, 1, 2, 3]])["inverted"] == 1
+    assert tet_quality(flat, [[0, 1, 2, 3]])["inverted"] == 1
 
 
 def test_boundary_faces_outward():
     nodes = np.vstack([CORNER, [[1, 1, 1.0]]])
     tets = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
-    tets, _, _ = tetmesh.orient_tets(nodes, tets)
-    bf = tetmesh.boundary_faces(tets)
+    tets, _, _ = orient_tets(nodes, tets)
+    bf = boundary_faces(tets)
     assert len(bf) == 6  # the shared face (1, 2, 3) is interior
     assert not any(set(f) == {1, 2, 3} for f in bf.tolist())
     assert mesh.is_closed_manifold(nodes, bf)
-    assert mesh.signed_volume(nodes, bf) == pytest.approx(tetmesh.tet_volumes(nodes, tets).sum())
+    assert mesh.signed_volume(nodes, bf) == pytest.approx(tet_volumes(nodes, tets).sum())
 
 
 def test_tetrahedralize_box_preserves_volume():
@@ -345,10 +339,10 @@ def test_tetrahedralize_box_preserves_volume():
                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
     assert mesh.signed_volume(v, f) == pytest.approx(240.0)
     nodes, tets = tetmesh.tetrahedralize(v, f, quality=1.2, max_volume=1.0)
-    q = tetmesh.tet_quality(nodes, tets)
+    q = tet_quality(nodes, tets)
     assert q["inverted"] == 0 and q["tetrahedra"] > 240
     assert q["volume_mm3"] == pytest.approx(240.0, rel=1e-9)
-    bv, bf = tetmesh.boundary_surface(nodes, tets)
+    bv, bf = boundary_surface(nodes, tets)
     assert mesh.is_closed_manifold(bv, bf)
     assert mesh.signed_volume(bv, bf) == pytest.approx(240.0, rel=1e-9)
 

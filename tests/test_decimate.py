@@ -9,6 +9,7 @@ import pytest
 import SimpleITK as sitk
 
 from vertebraflow.meshing import decimate as dec
+from vertebraflow.meshing.errors import MeshingError
 from vertebraflow.geometry import mesh
 from vertebraflow.meshing import marching_cubes as surface
 
@@ -144,7 +145,7 @@ def test_retry_and_failure(monkeypatch, l3_coarse):
     check_decimated(l3_coarse, (vd, fd), 500, genus=1)
 
     monkeypatch.setattr(dec, "_problems", lambda *a: ["forced"])
-    with pytest.raises(RuntimeError):
+    with pytest.raises(MeshingError, match="failed the topology checks"):
         dec.decimate(v, f, 500)
 
 

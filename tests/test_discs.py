@@ -18,7 +18,7 @@ from scipy import ndimage
 from vertebraflow import io
 
 from vertebraflow.geometry import mesh
-from vertebraflow.meshing.tetmesh import boundary_surface, tet_quality
+from vertebraflow.geometry.tets import boundary_surface, tet_quality
 from vertebraflow.spine.discs import DiscError, adjacent_pairs, build_disc, build_discs
 from vertebraflow.io.control_points import read_points
 

@@ -8,8 +8,10 @@ import pytest
 
 from vertebraflow.personalisation.kriging import (
     LANDMARKS, ControlPointError, KrigingDeformation, deform_mesh_points, direct_kriging_evaluate,
-    direct_kriging_solve, drift_basis, self_intersections, tet_inversions,
+    direct_kriging_solve, drift_basis,
 )
+from vertebraflow.geometry.mesh import self_intersections
+from vertebraflow.geometry.tets import tet_inversions
 from vertebraflow.io.control_points import read_point_pairs, read_points
 from vertebraflow.geometry.mesh import from_polydata, is_closed_manifold, signed_volume
 

@@ -46,7 +46,7 @@ def coloured_fraction(png, box=None):
 def two_balls(tmp_path):
     n1, t1 = ball_tets((0.0, 0.0, 0.0))
     n2, t2 = ball_tets((0.0, 0.0, 30.0), radius=10.0)
-    from vertebraflow.meshing.tetmesh import boundary_surface
+    from vertebraflow.geometry.tets import boundary_surface
 
     return {"L1": boundary_surface(n1, t1), "L2": boundary_surface(n2, t2)}
 

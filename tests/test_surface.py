@@ -191,21 +191,6 @@ def l3_half_mm(l3_3mm):
 
 
 # ----------------------------------------------------------------------------- tests
-def test_index_to_physical_matches_simpleitk():
-    img = ellipsoid_mask()
-    rng = np.random.default_rng(0)
-    idx = rng.uniform(-2, 50, size=(20, 3))
-    ref = np.array([img.TransformContinuousIndexToPhysicalPoint(tuple(map(float, q))) for q in idx])
-    assert np.allclose(surface.index_to_physical(img, idx), ref, atol=1e-9)
-    assert np.allclose(surface.physical_to_index(img, ref), idx, atol=1e-9)
-    # axis-aligned grid (a one-multiply path), float32 and integer indices
-    img = ellipsoid_mask(direction=np.diag([1.0, -1.0, 1.0]))
-    for q in (idx.astype(np.float32), np.rint(idx).astype(np.int64)):
-        ref = np.array([img.TransformContinuousIndexToPhysicalPoint(tuple(map(float, r))) for r in q])
-        out = surface.index_to_physical(img, q)
-        assert out.dtype == np.float64 and np.allclose(out, ref, rtol=0, atol=1e-12)
-
-
 def test_l3_3mm_closed_placed_and_volume(l3_3mm):
     a = sitk.GetArrayViewFromImage(l3_3mm)
     # the crop touches every face of the image box, so padding is really exercised

@@ -11,7 +11,9 @@ from vertebraflow import io
 
 from vertebraflow.geometry import mesh
 
+from vertebraflow.geometry.tets import boundary_surface, tet_volumes
 from vertebraflow.meshing import tetmesh
+from vertebraflow.meshing.errors import MeshingError
 from vertebraflow.geometry.mesh import from_polydata
 
 
@@ -39,24 +41,24 @@ def test_tetwild_tets_are_positive_and_leave_no_file(tmp_path, monkeypatch):
     v, f = sphere((5.0, -3.0, 100.0), 10.0)
     nodes, tets = tetmesh.tetrahedralize_tetwild(v, f, edge_length_mm=3.0)
     assert os.listdir(tmp_path) == []  # no __tracked_surface.stl here
-    vol = tetmesh.tet_volumes(nodes, tets)
+    vol = tet_volumes(nodes, tets)
     assert (vol > 0).all()
     assert vol.sum() == pytest.approx(mesh.signed_volume(v, f), rel=0.02)
-    bv, bf = tetmesh.boundary_surface(nodes, tets)
+    bv, bf = boundary_surface(nodes, tets)
     assert mesh.hausdorff((bv, bf), (v, f))["max"] < 0.5  # within fTetWild's envelope of the input
 
 
 def test_tetgen_failure_falls_back_to_tetwild():
     v, f = overlapping_spheres()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(MeshingError, match="TetGen failed"):
         tetmesh.tetrahedralize(v, f)  # TetGen really fails here
     nodes, tets, used, error = tetmesh.tetrahedralize_surface(v, f, engine="tetgen", tetwild_edge_length_mm=3.0)
     assert used == "tetwild" and "TetGen" in error
-    assert (tetmesh.tet_volumes(nodes, tets) > 0).all()
+    assert (tet_volumes(nodes, tets) > 0).all()
     # the union of two r=10 spheres 8 mm apart: 2 * 4/3 pi r^3 - lens
     r, d = 10.0, 8.0
     lens = np.pi * (4 * r + d) * (2 * r - d) ** 2 / 12
-    assert tetmesh.tet_volumes(nodes, tets).sum() == pytest.approx(2 * 4 / 3 * np.pi * r ** 3 - lens, rel=0.03)
+    assert tet_volumes(nodes, tets).sum() == pytest.approx(2 * 4 / 3 * np.pi * r ** 3 - lens, rel=0.03)
     ok = tetmesh.tetrahedralize_surface(*sphere((0.0, 0.0, 0.0), 10.0), engine="tetgen")
     assert ok[2:] == ("tetgen", None)
     with pytest.raises(ValueError, match="cdt.engine = 'gmsh'"):

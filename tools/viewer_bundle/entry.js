@@ -1,5 +1,5 @@
 // What the viewer pages use from three.js; bundled by build.sh into
-// src/vertebraflow/viewer_assets/three.bundle.min.js (one IIFE, global THREE).
+// src/vertebraflow/views/viewer_assets/three.bundle.min.js (one IIFE, global THREE).
 export {
   AmbientLight, BufferAttribute, BufferGeometry, Color, DirectionalLight, DoubleSide, Group,
   HemisphereLight, InstancedMesh, LineBasicMaterial, LineSegments, Matrix4, Mesh,

@@ -25,9 +25,11 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from vertebraflow.fe.material import bin_materials, tet_volumes
+from vertebraflow.fe.material import bin_materials
 
 #: g/cm^3 -> tonne/mm^3
+
+from vertebraflow.geometry.tets import tet_volumes
 DENSITY_TO_TONNE_MM3 = 1e-9
 
 

@@ -152,18 +152,11 @@ def sample_hu(image, points):
     import SimpleITK as sitk
     from scipy import ndimage
 
+    from vertebraflow.geometry.image import physical_to_index
+
     arr = sitk.GetArrayFromImage(image).astype(np.float32)  # (k, j, i)
-    origin = np.asarray(image.GetOrigin(), dtype=np.float64)
-    spacing = np.asarray(image.GetSpacing(), dtype=np.float64)
-    direction = np.asarray(image.GetDirection(), dtype=np.float64).reshape(3, 3)
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    idx = np.linalg.solve(direction * spacing, (p - origin).T)  # (3, N): i, j, k
-    return ndimage.map_coordinates(arr, idx[::-1], order=1, mode="nearest")
-
-
-def tet_volumes(nodes, tets):
-    p = np.asarray(nodes, dtype=np.float64)[np.asarray(tets)]
-    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6.0
+    idx = physical_to_index(image, np.asarray(points, dtype=np.float64).reshape(-1, 3))  # (N, 3): i, j, k
+    return ndimage.map_coordinates(arr, idx.T[::-1], order=1, mode="nearest")
 
 
 def map_material(nodes, tets, image, law: MaterialLaw | None = None, points_per_edge=2, chunk=200_000):

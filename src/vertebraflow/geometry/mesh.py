@@ -75,11 +75,21 @@ def topology(vertices, faces) -> dict:
     pymeshlab is used rather than hand-written fan walking: it is the reference
     implementation MeshLab users check their meshes with.
     """
+    return meshset_topology(meshset(vertices, faces))
+
+
+def meshset(vertices, faces=None, normals=None):
+    """A pymeshlab MeshSet holding one mesh (or a point cloud with ``normals``)."""
     import pymeshlab
 
+    kw = {"vertex_matrix": np.ascontiguousarray(vertices, dtype=np.float64)}
+    if faces is not None:
+        kw["face_matrix"] = np.ascontiguousarray(faces, dtype=np.int32)
+    if normals is not None:
+        kw["v_normals_matrix"] = np.ascontiguousarray(normals, dtype=np.float64)
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32)))
-    return meshset_topology(ms)
+    ms.add_mesh(pymeshlab.Mesh(**kw))
+    return ms
 
 
 def meshset_topology(ms) -> dict:
@@ -92,6 +102,16 @@ def meshset_topology(ms) -> dict:
         "components": int(t["connected_components_number"]),
         "genus": int(t["genus"]),
     }
+
+
+def self_intersections(vertices, faces) -> int:
+    """Faces of a triangle mesh that intersect another face of it (MeshLab's test)."""
+    faces = np.asarray(faces)
+    if len(faces) == 0:
+        return 0
+    ms = meshset(vertices, faces)
+    ms.compute_selection_by_self_intersections_per_face()  # returns None; result is the selection
+    return int(np.asarray(ms.current_mesh().face_selection_array()).sum())
 
 
 def is_closed_manifold(vertices, faces) -> bool:

@@ -24,27 +24,11 @@ import time
 
 import numpy as np
 
-from vertebraflow.geometry.mesh import compact, is_closed_manifold, orient_outward, signed_volume
-from vertebraflow.meshing.tetmesh import boundary_surface, tet_quality, tet_volumes, tetrahedralize_surface
-from vertebraflow.meshing.marching_cubes import index_to_physical as _index_to_physical
-
-# --------------------------------------------------------------------------- geometry
-def _image_geometry(image):
-    origin = np.asarray(image.GetOrigin(), dtype=np.float64)
-    spacing = np.asarray(image.GetSpacing(), dtype=np.float64)
-    direction = np.asarray(image.GetDirection(), dtype=np.float64).reshape(3, 3)
-    return origin, spacing, direction
-
-
-def index_to_physical(index, image):
-    """Continuous (i, j, k) = (col, row, slice) indices -> patient mm.
-
-    Eq. 1-4 of the paper (X = x*pixelspace + refx, Z_k = Z_{k-1} - gap) assume an
-    axis-aligned grid; with direction cosines D this is ``origin + D @ (spacing * idx)``,
-    which is exactly SimpleITK's TransformContinuousIndexToPhysicalPoint.
-    """
-    return _index_to_physical(image, index)
-
+from vertebraflow.geometry.mesh import compact, is_closed_manifold, meshset, orient_outward, signed_volume
+from vertebraflow.meshing.tetmesh import tetrahedralize_surface
+from vertebraflow.geometry.tets import boundary_surface, tet_quality, tet_volumes
+from vertebraflow.geometry.image import grid, index_to_physical
+from vertebraflow.meshing.errors import MeshingError
 
 # ------------------------------------------------------------------ 1. point cloud
 def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5):
@@ -98,7 +82,7 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
     box = ndimage.find_objects(arr.astype(np.uint8))[0]
     arr = arr[box]
     offset = np.array([box[2].start, box[1].start, box[0].start], dtype=np.float64)  # (col, row, slice)
-    _, spacing, direction = _image_geometry(mask_image)
+    _, spacing, direction = grid(mask_image)
     if subdivide is None:
         subdivide = int(np.ceil(spacing[:2].max() / float(point_spacing_mm) - 1e-9))
     sub = max(1, int(subdivide))
@@ -150,7 +134,7 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
     n = -(grad_idx / spacing) @ direction.T
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     keep = norm[:, 0] > 1e-4 / spacing.max()  # drop the rare contour point with no direction
-    points = index_to_physical(index[keep] + offset, mask_image)
+    points = index_to_physical(mask_image, index[keep] + offset)
     return points, n[keep] / norm[keep]
 
 
@@ -162,7 +146,7 @@ def _largest_component(faces):
 
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
-        raise RuntimeError("surface reconstruction produced no faces")
+        raise MeshingError("surface reconstruction produced no faces")
     nv = int(f.max()) + 1
     rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
     cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
@@ -253,9 +237,7 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
     import pymeshlab
 
     t0 = time.perf_counter()
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, dtype=np.float64),
-                               v_normals_matrix=np.asarray(normals, dtype=np.float64)))
+    ms = meshset(points, normals=normals)
     ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), pointweight=float(point_weight),
                                                          samplespernode=float(samples_per_node), iters=int(poisson_iters),
                                                          fulldepth=int(poisson_full_depth), preclean=True,
@@ -263,8 +245,7 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
     m = ms.current_mesh()
     v, f = compact(m.vertex_matrix(), _largest_component(m.face_matrix()))
     t1 = time.perf_counter()
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(v, f.astype(np.int32)))
+    ms = meshset(v, f)
     ms.meshing_remove_duplicate_vertices()
     ms.meshing_remove_null_faces()
     ms.meshing_repair_non_manifold_edges()
@@ -285,7 +266,7 @@ def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.
     v, f = compact(m.vertex_matrix().astype(np.float64), _largest_component(m.face_matrix()))
     f = orient_outward(v, f)
     if not is_closed_manifold(v, f):
-        raise RuntimeError("surface reconstruction did not give a closed manifold; "
+        raise MeshingError("surface reconstruction did not give a closed manifold; "
                            "try another poisson_depth or edge_length_mm")
     if timings is not None:
         timings.update(seconds_poisson=t1 - t0, seconds_remesh=time.perf_counter() - t1)
@@ -314,7 +295,7 @@ def _repair_self_intersections(ms, max_rounds=5):
     ms.compute_selection_by_self_intersections_per_face()
     n = int(ms.current_mesh().face_selection_array().sum())
     if n:
-        raise RuntimeError(f"surface still has {n} self-intersecting faces after {max_rounds} repair rounds; "
+        raise MeshingError(f"surface still has {n} self-intersecting faces after {max_rounds} repair rounds; "
                            "try another edge_length_mm or poisson_depth")
 
 

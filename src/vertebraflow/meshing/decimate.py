@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from vertebraflow.geometry import mesh as _mesh
+from vertebraflow.meshing.errors import MeshingError
 
 DEFAULT_TARGET_VERTICES = 500
 
@@ -49,15 +50,6 @@ def euler_characteristic(vertices, faces) -> int:
 def target_face_count(target_vertices: int, chi: int) -> int:
     """Faces of a closed triangle mesh with ``target_vertices`` vertices and Euler characteristic ``chi``."""
     return int(2 * (int(target_vertices) - int(chi)))
-
-
-def _meshset(vertices, faces):
-    import pymeshlab
-
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.ascontiguousarray(vertices, dtype=np.float64),
-                               np.ascontiguousarray(faces, dtype=np.int32)))
-    return ms
 
 
 def _clean(ms):
@@ -144,7 +136,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
     a tetrahedron per component).  The output is checked to be watertight,
     edge/vertex-manifold, consistently and outward oriented, with the input's genus and
     number of components; otherwise the next of a few safer settings is tried, and
-    ``RuntimeError`` raised if none passes. Inputs with at least
+    ``MeshingError`` raised if none passes. Inputs with at least
     ``2 * max(PRE_DECIMATION_FACES, 4 * target faces)`` faces are first pre-decimated
     (see the module docstring): ``pre_decimate=True`` tries fast-simplification, then
     VTK; ``"fast-simplification"`` or ``"vtk"`` only that one; ``False`` none (MeshLab
@@ -163,7 +155,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
     else:
         raise ValueError(f"pre_decimate must be a bool or one of {PRE_DECIMATORS}, not {pre_decimate!r}")
     t0 = time.perf_counter()
-    ms = _meshset(vertices, faces)
+    ms = _mesh.meshset(vertices, faces)
     _clean(ms)
     v_in, f_in = _arrays(ms)
     want = _mesh.meshset_topology(ms)
@@ -198,7 +190,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
             except Exception as exc:  # noqa: BLE001 - any first-stage failure: next attempt
                 info["failed_attempts"].append({"attempt": attempt["name"], "problems": [repr(exc)]})
                 continue
-            ms_try = _meshset(v_pre, f_pre)
+            ms_try = _mesh.meshset(v_pre, f_pre)
             _clean(ms_try)
             # an intermediate that is already broken is not handed on to MeshLab
             problems = _problems(*_arrays(ms_try), want)
@@ -207,7 +199,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
                                                 "problems": problems})
                 continue
         else:
-            ms_try = _meshset(v_in, f_in)
+            ms_try = _mesh.meshset(v_in, f_in)
         stage_targets = [target_faces]
         if attempt["stages"] == 2:
             stage_targets = [max(target_faces, min(len(f_in) // 2, 8 * target_faces)), target_faces]
@@ -230,7 +222,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
                         seconds=time.perf_counter() - t0)
             return (v_out, f_out, info) if return_info else (v_out, f_out)
         info["failed_attempts"].append({"attempt": attempt["name"], "problems": problems})
-    raise RuntimeError(f"decimation to {target_faces} faces failed the topology checks: {info['failed_attempts']}")
+    raise MeshingError(f"decimation to {target_faces} faces failed the topology checks: {info['failed_attempts']}")
 
 
 def decimation_error(full, decimated, density_per_mm2: float = 1.0) -> dict:

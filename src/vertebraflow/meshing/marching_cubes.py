@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from vertebraflow.geometry import mesh as _mesh
+from vertebraflow.geometry.image import index_to_physical, index_to_physical_matrix
 
 #: Windowed-sinc defaults chosen by measurement on the reference label map (L1..L5 and
 #: S1/T12 at 3 mm, L3 at 0.5 mm) and synthetic shapes.  Slicer's default (smoothing
@@ -61,35 +62,6 @@ def enable_vtk_threads(threads=True) -> str:
     if not isinstance(threads, bool) and int(threads) > 0:
         smp.Initialize(int(threads))
     return smp.GetBackend()
-
-
-def index_to_physical_matrix(image):
-    """(origin (3,), A (3,3)) with ``physical = origin + A @ index``, ``A = D @ diag(spacing)``."""
-    origin = np.asarray(image.GetOrigin(), dtype=np.float64)
-    spacing = np.asarray(image.GetSpacing(), dtype=np.float64)
-    direction = np.asarray(image.GetDirection(), dtype=np.float64).reshape(3, 3)
-    return origin, direction * spacing[None, :]
-
-
-def index_to_physical(image, index):
-    """Vectorised ``TransformContinuousIndexToPhysicalPoint``: (N,3) (i,j,k) index -> (N,3) mm."""
-    origin, a = index_to_physical_matrix(image)
-    index = np.asarray(index)
-    if np.count_nonzero(a - np.diag(np.diagonal(a))) == 0:
-        # axis-aligned (the usual CT case): one multiply, float32 input promoted exactly
-        out = np.multiply(index, np.diagonal(a), dtype=np.float64)
-    else:
-        # einsum, not ``@``: the (N,3)x(3,3) BLAS call took 0.3-0.6 s for 0.7 M points on
-        # a loaded machine (BLAS threads), einsum 0.02 s
-        out = np.einsum("nj,ij->ni", index.astype(np.float64), a)
-    out += origin
-    return out
-
-
-def physical_to_index(image, points):
-    """Inverse of :func:`index_to_physical`: (N,3) mm -> (N,3) continuous (i,j,k) index."""
-    origin, a = index_to_physical_matrix(image)
-    return np.linalg.solve(a, (np.asarray(points, dtype=np.float64) - origin).T).T
 
 
 def _mask_array(mask_image, label=None):

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.geometry.mesh import compact
+from vertebraflow.geometry.tets import orient_tets
+from vertebraflow.meshing.errors import MeshingError
 
 # Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
 # ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the
@@ -25,21 +26,7 @@ from vertebraflow.geometry.mesh import compact
 # input here is the isotropically remeshed Poisson surface.
 
 
-# ------------------------------------------------------------------ 3. tetrahedra
-def _tet_det(nodes, tets):
-    p = np.asarray(nodes, dtype=np.float64)[np.asarray(tets)]
-    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
-
-
-def orient_tets(nodes, tets):
-    """Swap two indices of every negatively oriented tet; return (tets, n_swapped, n_degenerate)."""
-    tets = np.array(tets, dtype=np.int64, copy=True)
-    det = _tet_det(nodes, tets)
-    neg = det < 0
-    tets[neg, 2], tets[neg, 3] = tets[neg, 3].copy(), tets[neg, 2].copy()
-    return tets, int(neg.sum()), int((det == 0).sum())
-
-
+# ------------------------------------------------------------------ tetrahedra
 def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=15.0, opt_max_dihedral=150.0,
                    max_volume=None, preserve_boundary=False):
     """TetGen constrained quality Delaunay tetrahedralization of a closed surface.
@@ -87,16 +74,19 @@ def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=15.0, opt_max_dihe
         sw += "Y"
     sw += "Q"
     tg = tetgen.TetGen(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32))
-    out = tg.tetrahedralize(switches=sw)
+    try:
+        out = tg.tetrahedralize(switches=sw)
+    except RuntimeError as exc:  # TetGen's own failures: self-intersections, "Internal TetGen error ..."
+        raise MeshingError(f"TetGen failed on a surface of {len(faces)} faces: {exc}") from None
     nodes = np.asarray(out[0], dtype=np.float64)
     tets = np.asarray(out[1], dtype=np.int64)[:, :4]
     tets, _, n_degenerate = orient_tets(nodes, tets)
     if n_degenerate:
-        raise RuntimeError(f"TetGen returned {n_degenerate} zero-volume tetrahedra")
+        raise MeshingError(f"TetGen returned {n_degenerate} zero-volume tetrahedra")
     return nodes, tets
 
 
-class TetWildError(RuntimeError):
+class TetWildError(MeshingError):
     """fTetWild failed or returned no usable tetrahedra."""
 
 
@@ -152,7 +142,7 @@ def tetrahedralize_surface(vertices, faces, engine="tetgen", tetwild_edge_length
     """Fill a closed surface with the chosen engine -> ``(nodes, tets, engine_used, tetgen_error)``.
 
     ``engine='tetgen'``: :func:`tetrahedralize` (``tetgen_options`` are its keywords);
-    where TetGen fails on the surface (it raises ``RuntimeError``: self-intersections,
+    where TetGen fails on the surface (:class:`MeshingError`: self-intersections,
     "Internal TetGen error ..."), :func:`tetrahedralize_tetwild` instead, and
     ``tetgen_error`` says why. ``engine='tetwild'``: fTetWild only.
     """
@@ -161,94 +151,10 @@ def tetrahedralize_surface(vertices, faces, engine="tetgen", tetwild_edge_length
     if engine == "tetgen":
         try:
             return (*tetrahedralize(vertices, faces, **tetgen_options), "tetgen", None)
-        except RuntimeError as exc:  # TetGen's own failures
+        except MeshingError as exc:
             error = f"{type(exc).__name__}: {exc}"
     else:
         error = None
     nodes, tets = tetrahedralize_tetwild(vertices, faces, edge_length_mm=tetwild_edge_length_mm,
                                          epsilon=tetwild_epsilon, threads=threads)
     return nodes, tets, "tetwild", error
-
-
-# ------------------------------------------------------------------ 4. quality
-# For tet (0,1,2,3) with positive det, these faces have outward right-hand normals.
-_TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])  # face i is opposite vertex i
-
-
-def tet_volumes(nodes, tets):
-    """Signed tet volumes (mm^3); positive for VTK-oriented tets."""
-    return _tet_det(nodes, tets) / 6.0
-
-
-def dihedral_angles(nodes, tets):
-    """(K, 6) dihedral angles in degrees, one per tet edge.
-
-    The dihedral angle at the edge shared by the faces opposite vertices a and b is
-    pi minus the angle between those faces' outward normals.
-    """
-    p = np.asarray(nodes, dtype=np.float64)[np.asarray(tets)]
-    normals = []
-    for i, (a, b, c) in enumerate(_TET_FACES):
-        n = np.cross(p[:, b] - p[:, a], p[:, c] - p[:, a])
-        # orient away from the opposite vertex whatever the tet's orientation
-        s = np.sign(np.einsum("ij,ij->i", n, p[:, a] - p[:, i]))
-        normals.append(n * np.where(s == 0, 1.0, s)[:, None])
-    n = np.stack(normals, axis=1)
-    n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-300)
-    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-    cos = np.stack([np.einsum("ij,ij->i", n[:, a], n[:, b]) for a, b in pairs], axis=1)
-    return np.degrees(np.pi - np.arccos(np.clip(cos, -1.0, 1.0)))
-
-
-def tet_quality(nodes, tets) -> dict:
-    """Tet count, volumes and dihedral-angle statistics (degrees).
-
-    ``inverted`` counts tets with signed volume <= 0 (inverted or degenerate);
-    after :func:`tetrahedralize` it must be zero. ``min``/``p1``/``median``/``max``
-    dihedral are over all 6 angles of all tets; ``p1_tet_min_dihedral_deg`` is the
-    stricter 1st percentile of each tet's worst angle (1% of tets are worse).
-    """
-    vol = tet_volumes(nodes, tets)
-    out = {"tetrahedra": int(len(tets)), "inverted": int((vol <= 0).sum()),
-           "volume_mm3": float(vol.sum())}
-    if len(tets) == 0:
-        nan = float("nan")
-        return {**out, "min_volume_mm3": nan, "min_dihedral_deg": nan, "p1_dihedral_deg": nan,
-                "p1_tet_min_dihedral_deg": nan, "median_dihedral_deg": nan, "max_dihedral_deg": nan}
-    dih = dihedral_angles(nodes, tets)
-    return {
-        **out,
-        "min_volume_mm3": float(vol.min()),
-        "min_dihedral_deg": float(dih.min()),
-        "p1_dihedral_deg": float(np.percentile(dih, 1)),
-        "p1_tet_min_dihedral_deg": float(np.percentile(dih.min(axis=1), 1)),
-        "median_dihedral_deg": float(np.median(dih)),
-        "max_dihedral_deg": float(dih.max()),
-    }
-
-
-# ------------------------------------------------------------------ 5. boundary
-def boundary_faces(tets):
-    """Triangles used by exactly one tet, outward (CCW seen from outside).
-
-    Assumes positively oriented tets (as returned by :func:`tetrahedralize`).
-    """
-    t = np.asarray(tets, dtype=np.int64)
-    faces = t[:, _TET_FACES].reshape(-1, 3)
-    if len(faces) == 0:
-        return faces
-    key = np.sort(faces, axis=1)
-    n = int(key.max()) + 1
-    if n ** 3 < 2 ** 63:  # one int64 per face: 1-D sorting is several times faster than rows
-        key = (key[:, 0] * n + key[:, 1]) * n + key[:, 2]
-        _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-    else:
-        _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return faces[counts[inv.ravel()] == 1]
-
-
-def boundary_surface(nodes, tets):
-    """Boundary of the tet mesh as a compact (vertices, faces) triangle mesh."""
-    return compact(nodes, boundary_faces(tets))
-
-

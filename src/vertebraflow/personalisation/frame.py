@@ -30,7 +30,8 @@ import numpy as np
 import SimpleITK as sitk
 from scipy import ndimage as ndi
 
-from vertebraflow.meshing.marching_cubes import index_to_physical
+from vertebraflow.geometry import components
+from vertebraflow.geometry.image import grid, index_to_physical
 
 #: Grid spacing (mm) of the frame-aligned analysis volume.
 WORK_SPACING_MM = 1.0
@@ -55,13 +56,8 @@ def disk(radius_vox):
 
 
 def largest(a):
-    """Largest connected component of a boolean array (the array itself if <= 1 component)."""
-    lab, n = ndi.label(a)
-    if n <= 1:
-        return a.astype(bool)
-    sizes = np.bincount(lab.ravel())
-    sizes[0] = 0
-    return lab == np.argmax(sizes)
+    """Largest face-connected component (the array itself if <= 1 component)."""
+    return components.largest(a, connectivity="face")
 
 
 class FrameGrid:
@@ -235,7 +231,7 @@ def prepare_mask(mask_image, label=None):
 
 def touches_border(inside, image, sup_phys):
     """True if inside voxels lie on the image face whose outward direction is most superior."""
-    d = np.asarray(image.GetDirection(), dtype=np.float64).reshape(3, 3)
+    d = grid(image)[2]
     k = int(np.argmax(np.abs(sup_phys @ d)))                  # image axis (i, j, k) most along superior
     s = np.sign(sup_phys @ d[:, k])
     ax = 2 - k                                                # numpy axis of image axis k

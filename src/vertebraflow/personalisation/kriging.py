@@ -46,8 +46,8 @@ from vertebraflow.personalisation.point_checks import coerce_pair as _coerce_pai
 
 __all__ = [
     "LANDMARKS", "ControlPointError", "KrigingDeformation", "direct_kriging_solve",
-    "direct_kriging_evaluate", "drift_basis", "deform_mesh_points", "tet_inversions",
-    "self_intersections", "DRIFTS", "KERNELS",
+    "direct_kriging_evaluate", "drift_basis", "deform_mesh_points",
+    "DRIFTS", "KERNELS",
 ]
 
 #: what the field is built on: the kriging alone, or a rigid / similarity map plus kriging
@@ -323,27 +323,3 @@ def deform_mesh_points(points, initial, final, **kw):
     Keyword arguments go to :class:`KrigingDeformation` (drift, kernel, nugget, ...).
     """
     return KrigingDeformation(initial, final, **kw).apply(points)
-
-
-# ------------------------------------------------------------------ quality checks after deforming
-def tet_inversions(nodes, tets) -> int:
-    """Tets with ``det[v1-v0, v2-v0, v3-v0] <= 0`` (inverted or flat; VTK orientation)."""
-    t = np.asarray(tets, dtype=np.int64)
-    if len(t) == 0:
-        return 0
-    p = np.asarray(nodes, dtype=np.float64)[t]
-    det = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
-    return int((~(det > 0)).sum())  # NaN counts as inverted
-
-
-def self_intersections(vertices, faces) -> int:
-    """Faces of a triangle mesh that intersect another face of it (MeshLab's test)."""
-    import pymeshlab
-
-    faces = np.asarray(faces)
-    if len(faces) == 0:
-        return 0
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), faces.astype(np.int32)))
-    ms.compute_selection_by_self_intersections_per_face()  # returns None; result is the selection
-    return int(np.asarray(ms.current_mesh().face_selection_array()).sum())

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vertebraflow.geometry import components
+
 from . import morphology as morph
 from .errors import SegmentationError
 
@@ -62,7 +64,7 @@ def isolate_with_label(hu, target, domain, spacing, cut_hu, core_mm, where):
     if not core.any():  # a label thinner than twice its own voxel size: keep its medial part
         core = d >= d.max()
     bone = (hu > local_edge_cut(hu, cut_hu, domain, spacing)) & domain
-    m = morph.touching(core | bone, core)
+    m = components.touching(core | bone, core)
     m = morph.close(m, LABEL_CLOSING_MM, spacing) & domain
     m = morph.fill_planes(ndi.binary_fill_holes(m)) & domain
     return m
@@ -90,7 +92,7 @@ def isolate_in_box(hu, bone, spacing, seed_index, fill_min_hu, where):
     from .separation import separate_neighbours
 
     min_voxels = MIN_OBJECT_MM3 / float(np.prod(spacing))
-    bone = morph.remove_small(bone, min_voxels)
+    bone = components.remove_small(bone, min_voxels)
     if not bone.any():
         raise SegmentationError(f"threshold found no bone in region {where}: only specks below "
                                 f"{MIN_OBJECT_MM3} mm^3")
@@ -105,11 +107,11 @@ def isolate_in_box(hu, bone, spacing, seed_index, fill_min_hu, where):
 def isolate_largest(hu, bone, spacing, fill_min_hu, where):
     """Whole-series mode: the largest solid bone object (one vertebra alone in the scan)."""
     min_voxels = MIN_OBJECT_MM3 / float(np.prod(spacing))
-    bone = morph.remove_small(bone, min_voxels)
+    bone = components.remove_small(bone, min_voxels)
     if not bone.any():
         raise SegmentationError(f"threshold found no bone in region {where}")
-    solid = morph.solidify(morph.largest(bone), CLOSING_MM, spacing, hu, fill_min_hu)
-    return morph.largest(solid)
+    solid = morph.solidify(components.largest(bone), CLOSING_MM, spacing, hu, fill_min_hu)
+    return components.largest(solid)
 
 
 def finish(m, within, where):
@@ -134,10 +136,10 @@ def _cut_at_thin_contacts(solid, spacing, seed_index, min_voxels, cut_mm=RIB_CUT
 
     if not solid.any():
         return solid
-    core = morph.remove_small(morph.erode(solid, cut_mm, spacing), min_voxels)
+    core = components.remove_small(morph.erode(solid, cut_mm, spacing), min_voxels)
     if not core.any():  # everything thinner than the cut: nothing to split
         core = solid
-    labels, n, _ = morph.components(core)
+    labels, n, _ = components.label(core)
     zyx = np.argwhere(core)
     d = np.sqrt((((zyx - seed_index) * np.asarray(spacing)) ** 2).sum(axis=1))
     nearest = np.full(n + 1, np.inf)
@@ -146,4 +148,4 @@ def _cut_at_thin_contacts(solid, spacing, seed_index, min_voxels, cut_mm=RIB_CUT
     _, idx = ndi.distance_transform_edt(labels == 0, sampling=spacing, return_indices=True)
     piece = solid & (labels[tuple(idx)] == keep)
     piece &= morph.dilate(labels == keep, cut_mm + regrow_mm, spacing)
-    return morph.touching(piece, core & (labels == keep))
+    return components.touching(piece, core & (labels == keep))

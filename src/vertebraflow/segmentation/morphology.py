@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 import SimpleITK as sitk
 
-CONN26 = np.ones((3, 3, 3), dtype=bool)
-
+from vertebraflow.geometry import components
 
 def sq_distance_to(x, spacing):
     """Squared Euclidean distance (mm^2) from every voxel to the nearest voxel of ``x``."""
@@ -59,37 +58,6 @@ def close(x, radius_mm, spacing):
     xp = dilate(np.pad(x, pad), radius_mm, spacing)
     xp = sq_distance_to(~xp, spacing) > _r2(radius_mm)
     return xp[pad:-pad, pad:-pad, pad:-pad] | x
-
-
-def components(x):
-    """26-connected labels, their count and the size of each label (size[0] = 0)."""
-    from scipy import ndimage as ndi
-
-    labels, n = ndi.label(x, structure=CONN26)
-    sizes = np.bincount(labels.ravel(), minlength=n + 1)
-    sizes[0] = 0
-    return labels, n, sizes
-
-
-def largest(x):
-    """The largest 26-connected component of ``x`` (empty stays empty)."""
-    labels, n, sizes = components(x)
-    return x.copy() if n <= 1 else labels == int(np.argmax(sizes))
-
-
-def touching(x, seeds):
-    """The 26-connected components of ``x`` that contain a voxel of ``seeds``."""
-    labels, _, _ = components(x)
-    hit = np.unique(labels[np.asarray(seeds, dtype=bool) & x])
-    return np.isin(labels, hit[hit > 0])
-
-
-def remove_small(x, min_voxels):
-    """Drop 26-connected components smaller than ``min_voxels``."""
-    if min_voxels <= 1 or not x.any():
-        return x
-    labels, _, sizes = components(x)
-    return (sizes >= min_voxels)[labels]
 
 
 def fill_planes(x, axes=(0, 1, 2), hu=None, min_hu=None):
@@ -157,8 +125,6 @@ def one_solid(x, within=None):
     """
     from scipy import ndimage as ndi
 
-    labels, n = ndi.label(x)
-    if n > 1:
-        x = labels == 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+    x = components.largest(x, connectivity="face")
     x = ndi.binary_fill_holes(x)
     return x if within is None else x & within

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vertebraflow.geometry import components
+
 from . import morphology as morph
 
 #: The body is solid if at least this fraction of its hull's interior is in the mask.
@@ -36,7 +38,7 @@ def body_solidity(mask, spacing):
         return 0.0
     radius = 0.5 * float(d.max())
     centres = d >= radius
-    body = morph.largest(morph.distance_to(centres, spacing) <= radius) & mask
+    body = components.largest(morph.distance_to(centres, spacing) <= radius) & mask
     if not body.any():
         return 0.0
     box = tuple(slice(max(int(a) - 1, 0), int(b) + 2) for a, b in zip(np.argwhere(body).min(0), np.argwhere(body).max(0)))

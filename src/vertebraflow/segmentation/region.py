@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 import SimpleITK as sitk
 
+from vertebraflow.geometry.image import box_of_index_range, index_range_of_box, physical_extent
+
 from .errors import SegmentationError
 
 #: Patient-axis names of the six faces of a working-grid region, (array axis, side) -> name.
@@ -30,43 +32,19 @@ def zyx_spacing(image):
     return tuple(float(s) for s in image.GetSpacing()[::-1])
 
 
-def physical_extent(image):
-    """(xmin, xmax, ymin, ymax, zmin, zmax) of the voxel centres, in mm."""
-    size = np.array(image.GetSize())
-    corners = [image.TransformIndexToPhysicalPoint([int(i), int(j), int(k)])
-               for i in (0, size[0] - 1) for j in (0, size[1] - 1) for k in (0, size[2] - 1)]
-    c = np.array(corners)
-    return np.ravel(np.column_stack([c.min(axis=0), c.max(axis=0)]))
-
-
 def region_text(image):
     """'x a..b, y c..d, z e..f mm' of an image, for error messages."""
     return "x {:.1f}..{:.1f}, y {:.1f}..{:.1f}, z {:.1f}..{:.1f} mm".format(*physical_extent(image))
 
 
 def _index_box_of_physical_box(image, box_lps_mm):
-    """Index range [lo, hi] (inclusive, x,y,z) of voxels whose centres lie in a box.
-
-    The box is axis-aligned in patient space; with an oblique direction matrix its
-    image-index footprint is the bounding range of its 8 corners.
-    """
+    """:func:`~vertebraflow.geometry.image.index_range_of_box` of a checked ``(xmin, xmax, ..., zmax)`` box."""
     box = np.asarray(box_lps_mm, dtype=np.float64).ravel()
     if box.shape != (6,):
         raise SegmentationError(f"box must be (xmin, xmax, ymin, ymax, zmin, zmax) in mm, got {box_lps_mm!r}")
-    lo_mm, hi_mm = box[0::2], box[1::2]
-    if np.any(hi_mm < lo_mm) or not np.all(np.isfinite(box)):
+    if np.any(box[1::2] < box[0::2]) or not np.all(np.isfinite(box)):
         raise SegmentationError(f"box has min > max or non-finite bounds: {box.tolist()}")
-    origin = np.array(image.GetOrigin())
-    spacing = np.array(image.GetSpacing())
-    direction = np.array(image.GetDirection()).reshape(3, 3)
-    corners = np.array([[x, y, z] for x in (lo_mm[0], hi_mm[0])
-                        for y in (lo_mm[1], hi_mm[1]) for z in (lo_mm[2], hi_mm[2])])
-    cidx = np.linalg.solve(direction, (corners - origin).T).T / spacing
-    eps = 1e-6
-    lo = np.ceil(cidx.min(axis=0) - eps).astype(int)
-    hi = np.floor(cidx.max(axis=0) + eps).astype(int)
-    size = np.array(image.GetSize())
-    return np.maximum(lo, 0), np.minimum(hi, size - 1)
+    return index_range_of_box(image, box)
 
 
 def crop_to_box(image, box_lps_mm):
@@ -91,10 +69,7 @@ def label_box_mm(label_map, label):
     if len(zyx) == 0:
         present = [int(v) for v in np.unique(arr) if v != 0]
         raise SegmentationError(f"label {label} is absent from the label map (labels present: {present})")
-    lo, hi = zyx.min(axis=0)[::-1], zyx.max(axis=0)[::-1]  # -> x, y, z index
-    corners = np.array([label_map.TransformIndexToPhysicalPoint([int(x), int(y), int(z)])
-                        for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    return np.ravel(np.column_stack([corners.min(axis=0), corners.max(axis=0)]))
+    return box_of_index_range(label_map, zyx.min(axis=0)[::-1], zyx.max(axis=0)[::-1])  # x, y, z index
 
 
 def crop_to_label(image, label_map, label, margin_mm=10.0):

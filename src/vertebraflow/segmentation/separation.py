@@ -29,6 +29,8 @@ import warnings
 
 import numpy as np
 
+from vertebraflow.geometry import components
+
 from . import morphology as morph
 
 #: Gaussian sigma (mm) of the HU image the profiles and the random walker read.
@@ -58,7 +60,7 @@ def body_core(solid, spacing, seed_index, fraction=CORE_DEPTH_FRACTION):
     """The deep part of the solid bone nearest the seed: inside a vertebral body."""
     d = morph.depth(solid, spacing)
     cores = d >= fraction * d.max()
-    labels, n, _ = morph.components(cores)
+    labels, n, _ = components.label(cores)
     zyx = np.argwhere(cores)
     dist = np.sqrt((((zyx - seed_index) * np.asarray(spacing)) ** 2).sum(axis=1))
     nearest = np.full(n + 1, np.inf)
@@ -206,7 +208,7 @@ def separate_neighbours(hu, solid, spacing, seed_index):
     band = BAND_FRACTION * height
 
     target = solid & column & (along >= lo) & (along <= hi)
-    target = morph.largest(target)
+    target = components.largest(target)
     neighbours = np.zeros(solid.shape, dtype=bool)
     for side, plane in discs.items():
         if plane is None:
@@ -218,7 +220,7 @@ def separate_neighbours(hu, solid, spacing, seed_index):
         neighbours |= solid & face
     inner = solid & (along > (discs[-1] if discs[-1] is not None else -np.inf) + band) \
         & (along < (discs[1] if discs[1] is not None else np.inf) - band)
-    target = (target | (inner & morph.touching(inner | target, target))) & ~neighbours
+    target = (target | (inner & components.touching(inner | target, target))) & ~neighbours
     markers = np.where(solid, 0, -1).astype(np.int32)
     markers[neighbours] = 2
     markers[target] = 1

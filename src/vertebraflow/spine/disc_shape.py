@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vertebraflow.geometry import components
+
 #: The disc's region: where both bone hits face the disc within this angle (deg) of its axis
 #: (an end plate, not the body's wall; 45 cut the L3/L4 region in two along the 3 mm
 #: step a nearly axial end plate makes where it crosses a slice of the bundled CT) ...
@@ -134,6 +136,8 @@ class ColumnGrid:
         rel = (np.concatenate(near) - origin) @ R[:, :2]
         self._cast(np.maximum(rel.min(axis=0), -60.0), np.minimum(rel.max(axis=0), 60.0), COARSE_GRID_MM)
         i, j = np.nonzero(self._component(self.plates))
+        if len(i) == 0:
+            raise DiscError("the end plates do not face each other at the column through their centres")
         margin = 3.0 * COARSE_GRID_MM
         self._cast(np.array([self.xs[i].min(), self.ys[j].min()]) - margin,
                    np.array([self.xs[i].max(), self.ys[j].max()]) + margin, GRID_MM)
@@ -167,10 +171,7 @@ class ColumnGrid:
                        & (bottom >= bottom[c] - MAX_RISE_MM))
 
     def _component(self, mask):
-        from scipy import ndimage
-
-        lab, _ = ndimage.label(mask)
-        return lab == lab[self.centre]
+        return components.containing(mask, self.centre)
 
     def heights(self, xy, radii):
         """``(top, bottom)`` of the bone for plate vertices ``xy`` (N, 2): the nearest bone
@@ -217,19 +218,17 @@ def outline(ok, xs, ys, centre_ij, inset_mm, edge_mm):
     from scipy import ndimage
     from skimage import measure, morphology
 
-    lab, _ = ndimage.label(ok)
-    if lab[centre_ij] == 0:
+    region = components.containing(ok, centre_ij)
+    if not region.any():
         raise DiscError("no room for a disc at the centre between the end plates (they are too close, overlap or "
                         "do not face each other there)")
-    region = lab == lab[centre_ij]
     r_open = max(1, int(round(2.0 / GRID_MM)))
     region = ndimage.binary_opening(np.pad(region, r_open + 1), morphology.disk(r_open))[r_open + 1:-r_open - 1,
                                                                                    r_open + 1:-r_open - 1]
     region = ndimage.binary_fill_holes(region)
-    lab, _ = ndimage.label(region)
-    if lab[centre_ij] == 0:
+    region = components.containing(region, centre_ij)
+    if not region.any():
         raise DiscError("the region between the end plates is too thin around the centre")
-    region = lab == lab[centre_ij]
     r_in = int(round(inset_mm / GRID_MM))
     if r_in > 0:
         region = ndimage.binary_erosion(np.pad(region, r_in + 1), morphology.disk(r_in))[r_in + 1:-r_in - 1,

@@ -108,7 +108,9 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
     keeps ``gap_mm`` from each end plate and ``inset_mm`` (plus the outline's rounding)
     inside the rim. Raises :class:`DiscError` when there is no room for it.
     """
-    from vertebraflow.meshing.tetmesh import tet_quality, tetrahedralize
+    from vertebraflow.meshing.errors import MeshingError
+    from vertebraflow.meshing.tetmesh import tetrahedralize
+    from vertebraflow.geometry.tets import tet_quality
     from vertebraflow.geometry.mesh import is_closed_manifold, signed_volume, surface_area
 
     name = pair_name(upper["level"], lower["level"])
@@ -154,8 +156,8 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
         raise DiscError(f"disc {name}: its surface is not a closed outward manifold")
     try:
         nodes, tets = tetrahedralize(sv, faces, quality=quality)
-    except RuntimeError as exc:  # TetGen's own failures
-        raise DiscError(f"disc {name}: TetGen failed on its surface: {exc}") from None
+    except MeshingError as exc:
+        raise DiscError(f"disc {name}: {exc}") from None
     inside = {s.name: int(_enclosed(nodes, s).sum()) for s in ups + los}
     if any(inside.values()):
         raise DiscError(f"disc {name}: nodes inside the bone {inside}; try a larger spine.disc.gap_mm")

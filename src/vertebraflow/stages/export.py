@@ -44,7 +44,8 @@ def fe_subject(subject, levels, vertebrae_dir, standard_materials, outputs, mate
     :class:`~vertebraflow.fe.export.FEPart`; ``discs_dir`` (:func:`..subject.discs_subject`'s
     folder) adds a part ``disc_{upper}_{lower}`` per disc with the fixed ``disc_material``."""
     from vertebraflow.fe import export as fe
-    from vertebraflow.fe.material import MaterialLaw, carry_material, read_material_vtu, tet_volumes
+    from vertebraflow.fe.material import MaterialLaw, carry_material, read_material_vtu
+    from vertebraflow.geometry.tets import tet_volumes
     from vertebraflow.spine.model import sorted_levels
 
     cfg = material or {}
@@ -102,7 +103,7 @@ def viewer_subject(subject, levels, vertebrae_dir, control_points, html_path, di
         points += [{"group": level, "name": n, "position": p} for n, p in read_points(control_points[level]).items()]
     if discs_dir is not None:
         from vertebraflow.spine.discs import disc_files
-        from vertebraflow.meshing.tetmesh import boundary_surface
+        from vertebraflow.geometry.tets import boundary_surface
 
         for upper, lower, path in disc_files(discs_dir):
             v, f = boundary_surface(*io.read_vtu(path))

@@ -26,7 +26,9 @@ def personalise_level(initial_path, final_path, standard, subject, level, drift=
     (:func:`~vertebraflow.personalisation.guards.check_subject_points`). Returns
     ``(moved, stats, final_points)`` with ``moved`` shaped like ``standard``.
     """
-    from vertebraflow.personalisation.kriging import KrigingDeformation, self_intersections, tet_inversions
+    from vertebraflow.personalisation.kriging import KrigingDeformation
+    from vertebraflow.geometry.tets import tet_inversions
+    from vertebraflow.geometry.mesh import self_intersections
     from vertebraflow.io.control_points import read_points
     from vertebraflow.personalisation.guards import check_subject_points, deformation_plausibility
 
@@ -223,7 +225,7 @@ def discs_subject(subject, levels, vertebrae_dir, control_points, outputs, disc=
     from vertebraflow.io.control_points import read_points
     from vertebraflow.views.render import render_spine
     from vertebraflow.spine.model import sorted_levels
-    from vertebraflow.meshing.tetmesh import boundary_surface
+    from vertebraflow.geometry.tets import boundary_surface
 
     cfg = disc or {}
     folder = Path(vertebrae_dir)
