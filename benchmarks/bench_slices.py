@@ -57,12 +57,9 @@ import json, sys, time
 t_start = time.monotonic()
 print("%s", file=sys.stderr, flush=True)
 spec = json.loads(sys.argv[1])
-from types import SimpleNamespace
 from vertebraflow import stages
 from vertebraflow.workflow.logs import rule_logging
 kwargs = spec["kwargs"]
-if "outputs" in kwargs:
-    kwargs["outputs"] = SimpleNamespace(**kwargs["outputs"])
 with rule_logging(spec["log"]):
     getattr(stages, spec["function"])(*spec["args"], **kwargs)
 with open(spec["report"], "w") as fh:
@@ -141,8 +138,8 @@ def stage_jobs(row, cfg, dicom, out):
         ("roi", "make_roi", [o["volume.nii.gz"], o["roi.nii.gz"]],
          {"label_map": row.get("label_map"), "label": row.get("label"), "crop_mm": row.get("crop_mm"),
           "margin_mm": cfg["roi"]["margin_mm"]}),
-        ("segment", "segment", [o["roi.nii.gz"]],
-         {"outputs": seg_out, "level": row["level"], "label_map": row.get("label_map"), "label": row.get("label"),
+        ("segment", "segment", [o["roi.nii.gz"], *seg_out.values()],
+         {"level": row["level"], "label_map": row.get("label_map"), "label": row.get("label"),
           "resample_mm": cfg["resample_mm"], "levels": seg["levels"], "bone_classes": seg["bone_classes"],
           "label_dilation_mm": seg["label_dilation_mm"]}),
         ("marching_cubes", "marching_cubes", [o["mask.nii.gz"], o["mc.ply"], o["mc.json"]],

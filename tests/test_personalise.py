@@ -96,7 +96,7 @@ def subject(tmp_path):
 def test_every_level_moves_by_the_field_and_the_spine_is_stacked(subject):
     standard, final, maps, tmp = subject
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L2", "L1"], standard, final, out, drift="linear", prealign="none")
+    stages.personalise_subject("s1", ["L2", "L1"], standard, final, **vars(out), drift="linear", prealign="none")
     for lv in ("L1", "L2"):
         v0, f0 = io.read_ply(standard[lv]["surface"])
         v1, f1 = io.read_ply(out.vertebrae / f"{lv}.ply")
@@ -127,16 +127,16 @@ def test_a_bad_level_fails_the_subject_naming_the_file_and_leaves_nothing(subjec
     final["L2"].write_text("\n".join(rows) + "\n")
     out = outputs(tmp / "results" / "s1")
     with pytest.raises(ControlPointError, match="L2.csv"):
-        stages.personalise_subject("s1", ["L1", "L2"], standard, final, out)
+        stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
     assert not (tmp / "results" / "s1").exists() or not any((tmp / "results" / "s1").iterdir())
 
 
 def test_rerun_replaces_the_vertebrae_folder_whole(subject):
     standard, final, _, tmp = subject
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L1", "L2"], standard, final, out)
+    stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
     (out.vertebrae / "stale.ply").write_text("left over")
-    stages.personalise_subject("s1", ["L1"], {"L1": standard["L1"]}, {"L1": final["L1"]}, out)
+    stages.personalise_subject("s1", ["L1"], {"L1": standard["L1"]}, {"L1": final["L1"]}, **vars(out))
     assert sorted(p.name for p in out.vertebrae.iterdir()) == ["L1.ply", "L1.vtu", "L1_decimated.ply"]
     assert not list(out.vertebrae.parent.glob(".vertebrae.*"))  # no temporary folder left
 
@@ -175,7 +175,7 @@ def test_implausible_deformations_are_warned_about_not_refused(subject):
     _rewrite(final["L1"], lambda n, p: p * [1.8, 1.0, 1.0])
     _rewrite(final["L2"], lambda n, p: p + [0.0, 0.0, 8.0])
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L1", "L2"], standard, final, out)
+    stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
     t = pd.read_csv(out.deformation, sep="\t").set_index("level")
     assert t.loc["L1", "stretch_max"] > 1.25 and t.loc["L2", "stretch_max"] < 1.25
     assert "principal stretch" in t.loc["L1", "warnings"] and "volume ratio" in t.loc["L1", "warnings"]
@@ -191,7 +191,7 @@ def test_an_inverted_tet_is_warned_about(subject):
     a, b = pts["left_pedicle_superior"].copy(), pts["left_pedicle_inferior"].copy()
     _rewrite(final["L2"], lambda n, p: b if n == "left_pedicle_superior" else a if n == "left_pedicle_inferior" else p)
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L2"], {"L2": standard["L2"]}, {"L2": final["L2"]}, out)
+    stages.personalise_subject("s1", ["L2"], {"L2": standard["L2"]}, {"L2": final["L2"]}, **vars(out))
     t = pd.read_csv(out.deformation, sep="\t")
     assert t["inverted_tets"][0] > 0 and "inverted tet" in t["warnings"][0]
 
@@ -217,7 +217,7 @@ def test_degenerate_subject_points_are_refused_naming_file_and_row(subject, case
         needles = ["final points: all 6 points (rows 2-7) are coplanar"]
     out = outputs(tmp / "results" / "s1")
     with pytest.raises(ControlPointError) as err:
-        stages.personalise_subject("s1", ["L1", "L2"], standard, final, out)
+        stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
     msg = str(err.value)
     assert str(path) in msg, msg
     for needle in needles:

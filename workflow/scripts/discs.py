@@ -8,6 +8,8 @@ with rule_logging(snakemake.log[0]):
         levels,
         snakemake.input.vertebrae,
         dict(zip(levels, snakemake.input.final)),
-        snakemake.output,
+        discs_dir=snakemake.output.discs,
+        table=snakemake.output.table,
+        png=snakemake.output.png,
         disc=snakemake.params.disc,
     )

@@ -7,6 +7,9 @@ with rule_logging(snakemake.log[0]):
         snakemake.input.tets,
         snakemake.input.volume,
         snakemake.output.material,
-        snakemake.output,
+        inp=snakemake.output.inp,
+        msh=snakemake.output.msh,
+        feb=snakemake.output.feb,
+        materials=snakemake.output.materials,
         material=snakemake.params.material,
     )

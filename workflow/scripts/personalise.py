@@ -2,7 +2,7 @@ from vertebraflow.workflow.logs import rule_logging
 from vertebraflow.stages import personalise_subject
 
 levels = snakemake.params.levels
-inp = snakemake.input
+inp, out = snakemake.input, snakemake.output
 with rule_logging(snakemake.log[0]):
     personalise_subject(
         snakemake.wildcards.subject,
@@ -10,7 +10,8 @@ with rule_logging(snakemake.log[0]):
         {lv: {"initial": inp.initial[i], "surface": inp.surface[i], "decimated": inp.decimated[i],
               "tets": inp.tets[i]} for i, lv in enumerate(levels)},
         dict(zip(levels, inp.final)),
-        snakemake.output,
+        vertebrae=out.vertebrae, deformation=out.deformation, vtm=out.vtm, ply=out.ply, png=out.png,
+        indices=out.indices,
         drift=snakemake.params.drift,
         kernel=snakemake.params.kernel,
         nugget=snakemake.params.nugget,

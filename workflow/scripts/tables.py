@@ -4,7 +4,8 @@ from vertebraflow.stages import tables
 with rule_logging(snakemake.log[0]):
     tables(
         levels=snakemake.params.levels,
-        inputs=snakemake.input,
+        sidecars={name: list(snakemake.input[name]) for name in
+                  ("geometry", "segmentation", "mc", "cdt", "decimated", "comparison")},
         mesh_comparison=snakemake.output.mesh_comparison,
         segmentation=snakemake.output.segmentation,
     )

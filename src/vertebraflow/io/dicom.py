@@ -57,6 +57,8 @@ logger = logging.getLogger("vertebraflow.io.dicom")
 DICOMDIR_SOP_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
 CT_IMAGE_SOP_CLASS = "1.2.840.10008.5.1.4.1.1.2"  # CT Image Storage (one slice per file)
 PLANE_ATOL = 1e-4                             # pixel spacing (mm) / direction cosines
+#: The ingest stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``geometry.json``).
+TABLE_FIELDS = (("slices", "slice_count"),)
 
 
 def read_series(folder, series_uid=None, resample_uneven=False, workers=1, correct_tilt=False,

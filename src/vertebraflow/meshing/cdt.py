@@ -30,6 +30,12 @@ from vertebraflow.geometry.tets import boundary_surface, tet_quality, tet_volume
 from vertebraflow.geometry.image import grid, index_to_physical
 from vertebraflow.meshing.errors import MeshingError
 
+#: This stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``cdt.json``).
+TABLE_FIELDS = (("cdt_faces", "faces"), ("cdt_vertices", "vertices"), ("cdt_tetrahedra", "tetrahedra"),
+                ("cdt_seconds", "seconds_total"), ("cdt_volume_mm3", "volume_mm3"),
+                ("cdt_min_dihedral_deg", "min_dihedral_deg"), ("cdt_p1_dihedral_deg", "p1_dihedral_deg"),
+                ("cdt_inverted_tets", "inverted"))
+
 # ------------------------------------------------------------------ 1. point cloud
 def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5):
     """Contour points of every axial slice plus end-cap points, with outward normals.

@@ -38,6 +38,9 @@ from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.meshing.errors import MeshingError
 
 DEFAULT_TARGET_VERTICES = 500
+#: This stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``decimated.json``).
+TABLE_FIELDS = (("decimated_vertices", "vertices"), ("decimated_faces", "faces"),
+                ("decimated_hausdorff_max_mm", "hausdorff_max_mm"), ("decimated_hausdorff_mean_mm", "hausdorff_mean_mm"))
 
 
 def euler_characteristic(vertices, faces) -> int:

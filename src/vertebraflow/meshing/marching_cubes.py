@@ -46,6 +46,9 @@ DEFAULT_PASSBAND = 0.02
 #: (filled) before contouring: windowed-sinc smoothing shrinks a speck of a few voxels
 #: to (almost) a point, leaving zero-area triangles with undefined normals.
 DEFAULT_MIN_COMPONENT_VOXELS = 10
+#: This stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``mc.json``).
+TABLE_FIELDS = (("mc_faces", "faces"), ("mc_vertices", "vertices"), ("mc_seconds", "seconds"),
+                ("mc_volume_mm3", "volume_mm3"), ("mask_volume_mm3", "mask_volume_mm3"))
 
 
 def enable_vtk_threads(threads=True) -> str:

@@ -97,6 +97,12 @@ def segmentation_table(binary, multilevel, mask):
     return pd.concat([table, pd.DataFrame([total])], ignore_index=True)
 
 
+def table_totals(table):
+    """``{binary_px_total: ..., mask_mm2_total: ...}``: the 'total' row of :func:`segmentation_table`."""
+    totals = table.iloc[-1]
+    return {f"{c}_total": float(totals[c]) for c in table.columns if c.endswith(("_px", "_mm2"))}
+
+
 def dice_against_label(mask_img, label_map_img, label):
     """Dice of our mask against one reference label, on our mask's grid (label: nearest neighbour)."""
     lab = label_on_grid(label_map_img, mask_img)

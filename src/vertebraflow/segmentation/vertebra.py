@@ -10,6 +10,17 @@ import SimpleITK as sitk
 from . import isolation, metrics, morphology, quality, region, thresholds
 from .errors import SegmentationError
 
+#: The cohort table ``segmentation.tsv``: (column, key of ``segmentation.json``[, default where absent]).
+TABLE_FIELDS = (
+    ("binary_threshold_hu", "binary_threshold_hu"), ("multilevel_thresholds_hu", "multilevel_thresholds_hu"),
+    ("dice_binary_vs_multilevel", "dice_binary_vs_multilevel"),
+    ("binary_area_px", "binary_px_total"), ("binary_area_mm2", "binary_mm2_total"),
+    ("multilevel_area_px", "multilevel_px_total"), ("multilevel_area_mm2", "multilevel_mm2_total"),
+    ("mask_area_px", "mask_px_total"), ("mask_area_mm2", "mask_mm2_total"), ("mask_volume_mm3", "mask_volume_mm3"),
+    ("dice_vs_reference", "dice_vs_reference", float("nan")), ("mode", "mode", ""),
+    ("body_solidity", "body_solidity", float("nan")),
+)
+
 #: A mask touches a region face when at least this area (mm^2) of it lies on the face.
 FACE_CONTACT_MM2 = 10.0
 

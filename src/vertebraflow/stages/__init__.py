@@ -3,8 +3,8 @@ write the outputs atomically. The Snakemake rule scripts only call these, so eve
 runs (and is tested) without Snakemake too.
 """
 from .export import fe_standard, fe_subject, viewer_standard, viewer_subject
-from .standard import (cdt, compare_meshes, decimate, ingest, landmarks, make_roi, marching_cubes, render_standard,
-                       segment, tables)
+from .standard import cdt, compare_meshes, decimate, ingest, landmarks, make_roi, marching_cubes, render_standard, segment
+from .tables import tables
 from .subject import (DEFORMATION_COLUMNS, deformation_table, discs_subject, personalisation_accuracy,
                       personalise_level, personalise_subject, stack_spine)
 

@@ -12,9 +12,9 @@ from vertebraflow import io
 log = logging.getLogger("vertebraflow")
 
 
-def fe_standard(level, tets_path, volume_path, material_path, outputs, material=None):
+def fe_standard(level, tets_path, volume_path, material_path, *, inp, msh, feb, materials, material=None):
     """Standard tets + HU volume -> per-element bone material (``material.vtu``) and the
-    level's FE model (``.inp``, ``.msh``, ``.feb``, ``materials.tsv``), as Bonemat does."""
+    level's FE model (``inp``, ``msh``, ``feb`` and the ``materials`` TSV), as Bonemat does."""
     from vertebraflow.fe import export as fe
     from vertebraflow.fe.material import MaterialLaw, map_material, write_material_vtu
 
@@ -30,14 +30,13 @@ def fe_standard(level, tets_path, volume_path, material_path, outputs, material=
     model = fe.assemble([fe.FEPart(level, nodes, tets, mat["modulus_mpa"], mat["density_g_cm3"])],
                         n_bins=cfg.get("bins", 50), spacing=cfg.get("bin_spacing", "log"),
                         poisson_ratio=law.poisson_ratio)
-    fe.write_all(model, outputs.inp, outputs.msh, outputs.feb, outputs.materials,
-                 heading=f"vertebraflow standard model {level}")
+    fe.write_all(model, inp, msh, feb, materials, heading=f"vertebraflow standard model {level}")
     log.info("FE model of %s: %d nodes, %d tets, %d materials", level, len(model.nodes), len(model.tets),
              len(model.materials))
 
 
-def fe_subject(subject, levels, vertebrae_dir, standard_materials, outputs, material=None, extra_parts=(),
-               discs_dir=None, disc_material=None):
+def fe_subject(subject, levels, vertebrae_dir, standard_materials, *, inp, msh, feb, materials, material=None,
+               extra_parts=(), discs_dir=None, disc_material=None):
     """A subject's personalised vertebrae as one FE model, one part (element set) per
     vertebra, each element with its standard model's material (``material.conserve_mass``
     scales the density by the element's volume change). ``extra_parts`` are further
@@ -67,8 +66,7 @@ def fe_subject(subject, levels, vertebrae_dir, standard_materials, outputs, mate
         parts += disc_fe_parts(discs_dir, disc_material)
     model = fe.assemble(parts, n_bins=cfg.get("bins", 50), spacing=cfg.get("bin_spacing", "log"),
                         poisson_ratio=law.poisson_ratio)
-    fe.write_all(model, outputs.inp, outputs.msh, outputs.feb, outputs.materials,
-                 heading=f"vertebraflow subject {subject}: {', '.join(model.part_names)}")
+    fe.write_all(model, inp, msh, feb, materials, heading=f"vertebraflow subject {subject}: {', '.join(model.part_names)}")
     log.info("FE model of %s: parts %s, %d nodes, %d tets, %d materials", subject, model.part_names,
              len(model.nodes), len(model.tets), len(model.materials))
 

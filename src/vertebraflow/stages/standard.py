@@ -73,7 +73,7 @@ def segment(roi_path, binary_path, multilevel_path, mask_path, table_path, summa
     ``strict`` (config ``segmentation.strict``) refuses a vertebra with quality flags
     instead of warning; either way the flags are in the summary and the job log.
     """
-    from vertebraflow.segmentation import SegmentationError, segment_vertebra, segmentation_table
+    from vertebraflow.segmentation import SegmentationError, segment_vertebra, segmentation_table, table_totals
 
     result = segment_vertebra(
         io.read_image(roi_path), label_map=io.read_image(label_map) if label_map is not None else None,
@@ -86,9 +86,7 @@ def segment(roi_path, binary_path, multilevel_path, mask_path, table_path, summa
         raise SegmentationError(f"{level}: segmentation.strict is true and the vertebra is flagged: "
                                 + "; ".join(result.flags))
     table = segmentation_table(result.binary, result.multilevel, result.mask)
-    totals = table.iloc[-1]
-    for col in ("binary_px", "binary_mm2", "multilevel_px", "multilevel_mm2", "mask_px", "mask_mm2"):
-        summary[f"{col}_total"] = float(totals[col])
+    summary |= table_totals(table)
     io.write_image(result.binary, binary_path)
     io.write_image(result.multilevel, multilevel_path)
     io.write_image(result.mask, mask_path)
@@ -157,6 +155,10 @@ def decimate(mesh_path, out_path, stats_path, target_vertices=500):
     log.info("decimated %s", stats)
 
 
+#: This stage's column of the cohort table ``mesh_comparison.tsv``: (column, key of ``mc_vs_cdt.json``).
+COMPARISON_FIELDS = (("mc_vs_cdt_hausdorff_mm", "hausdorff_max_mm"),)
+
+
 def compare_meshes(mc_path, cdt_path, out_path):
     """Symmetric Hausdorff distance between the two standard surfaces (mm)."""
     a, b = io.read_ply(mc_path), io.read_ply(cdt_path)
@@ -164,53 +166,6 @@ def compare_meshes(mc_path, cdt_path, out_path):
     io.write_json({"hausdorff_max_mm": d["max"], "hausdorff_mean_mm": d["mean"],
                    "mc_to_cdt_max_mm": d["a_to_b_max"], "cdt_to_mc_max_mm": d["b_to_a_max"]}, out_path)
     log.info("mc vs cdt %s", d)
-
-
-def tables(levels, inputs, mesh_comparison, segmentation):
-    """Cohort tables: the paper's Table 1 (+ checks) and the segmentation summary."""
-    import pandas as pd  # lazily: the per-subject jobs do without its import time
-
-    from vertebraflow.segmentation.quality import quality_text
-
-    rows, seg_rows = [], []
-    for i, level in enumerate(levels):
-        g = io.read_json(inputs.geometry[i])
-        s = io.read_json(inputs.segmentation[i])
-        mc = io.read_json(inputs.mc[i])
-        cd = io.read_json(inputs.cdt[i])
-        de = io.read_json(inputs.decimated[i])
-        cmp_ = io.read_json(inputs.comparison[i])
-        rows.append({
-            "level": level, "slices": g["slice_count"],
-            "mc_faces": mc["faces"], "mc_vertices": mc["vertices"], "mc_seconds": mc["seconds"],
-            "cdt_faces": cd["faces"], "cdt_vertices": cd["vertices"], "cdt_tetrahedra": cd["tetrahedra"],
-            "cdt_seconds": cd["seconds_total"],
-            "mc_volume_mm3": mc["volume_mm3"], "cdt_volume_mm3": cd["volume_mm3"],
-            "mask_volume_mm3": mc["mask_volume_mm3"],
-            "cdt_min_dihedral_deg": cd["min_dihedral_deg"], "cdt_p1_dihedral_deg": cd["p1_dihedral_deg"],
-            "cdt_inverted_tets": cd["inverted"],
-            "mc_vs_cdt_hausdorff_mm": cmp_["hausdorff_max_mm"],
-            "decimated_vertices": de["vertices"], "decimated_faces": de["faces"],
-            "decimated_hausdorff_max_mm": de["hausdorff_max_mm"],
-            "decimated_hausdorff_mean_mm": de["hausdorff_mean_mm"],
-            "quality": quality_text(s.get("quality_flags", []) + mc.get("quality_flags", [])),
-        })
-        seg_rows.append({
-            "level": level,
-            "binary_threshold_hu": s["binary_threshold_hu"],
-            "multilevel_thresholds_hu": " ".join(f"{t:g}" for t in s["multilevel_thresholds_hu"]),
-            "dice_binary_vs_multilevel": s["dice_binary_vs_multilevel"],
-            "binary_area_px": s["binary_px_total"], "binary_area_mm2": s["binary_mm2_total"],
-            "multilevel_area_px": s["multilevel_px_total"], "multilevel_area_mm2": s["multilevel_mm2_total"],
-            "mask_area_px": s["mask_px_total"], "mask_area_mm2": s["mask_mm2_total"],
-            "mask_volume_mm3": s["mask_volume_mm3"],
-            "dice_vs_reference": s.get("dice_vs_reference", float("nan")),
-            "mode": s.get("mode", ""),
-            "body_solidity": s.get("body_solidity", float("nan")),
-            "quality": quality_text(s.get("quality_flags", [])),
-        })
-    io.write_tsv(pd.DataFrame(rows), mesh_comparison)
-    io.write_tsv(pd.DataFrame(seg_rows), segmentation)
 
 
 # ------------------------------------------------------------------ personalisation

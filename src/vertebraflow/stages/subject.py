@@ -67,8 +67,8 @@ DEFORMATION_COLUMNS = [
 ]
 
 
-def personalise_subject(subject, levels, standard_paths, control_points, outputs, drift="constant",
-                        kernel="linear", nugget=0.0, prealign="rigid"):
+def personalise_subject(subject, levels, standard_paths, control_points, *, vertebrae, deformation, vtm, ply, png,
+                        indices, drift="constant", kernel="linear", nugget=0.0, prealign="rigid"):
     """All of one subject's vertebrae and its stacked spine, in one job.
 
     One job per subject (not per vertebra) keeps Python start-up, imports and the
@@ -76,10 +76,10 @@ def personalise_subject(subject, levels, standard_paths, control_points, outputs
 
     ``standard_paths`` maps each level to its standard model files (``initial``
     landmarks.csv, ``surface`` mc.ply, ``decimated`` decimated.ply, ``tets`` cdt.vtu);
-    ``control_points`` maps each level to the subject's final points. ``outputs`` has
+    ``control_points`` maps each level to the subject's final points. Outputs (paths):
     ``vertebrae`` (a folder: ``{level}.ply``, ``{level}_decimated.ply``, ``{level}.vtu``),
-    ``deformation`` (one TSV row per level, with plausibility ``warnings``), ``vtm``,
-    ``ply``, ``png`` and ``indices``.  A bad level fails the subject with the file named;
+    ``deformation`` (one TSV row per level, with plausibility ``warnings``) and the
+    spine files of :func:`stack_spine`.  A bad level fails the subject with the file named;
     nothing is left half-written.
     """
     from vertebraflow.spine import model as spine
@@ -110,22 +110,23 @@ def personalise_subject(subject, levels, standard_paths, control_points, outputs
         if rows[level]["warnings"]:
             log.warning("%s %s: %s", subject, level, rows[level]["warnings"])
 
-    with io.atomic_directory(outputs.vertebrae) as folder:
+    with io.atomic_directory(vertebrae) as folder:
         for level, m in moved.items():
             (v, f), (dv, df), (nodes, tets) = m["surface"], m["decimated"], m["tets"]
             io.write_ply(folder / f"{level}.ply", v, f, normals=mesh.vertex_normals(v, f))
             io.write_ply(folder / f"{level}_decimated.ply", dv, df, normals=mesh.vertex_normals(dv, df))
             io.write_vtu(folder / f"{level}.vtu", nodes, tets)
-    io.write_rows_tsv([rows[lv] for lv in order], DEFORMATION_COLUMNS, outputs.deformation)
+    io.write_rows_tsv([rows[lv] for lv in order], DEFORMATION_COLUMNS, deformation)
     stack_spine(subject, {lv: m["surface"] for lv, m in moved.items()},
-                {lv: m["decimated"] for lv, m in moved.items()}, points, outputs,
+                {lv: m["decimated"] for lv, m in moved.items()}, points, vtm=vtm, ply=ply, png=png,
+                indices=indices,
                 plausibility={lv: {k: rows[lv][k] for k in ("volume_ratio", "stretch_max", "stretch_mid",
                                                             "stretch_min", "interpenetration_mm", "warnings")}
                               for lv in order})
 
 
-def stack_spine(subject, surfaces, decimated, points, outputs, plausibility=None):
-    """A subject's personalised vertebrae as one spine: .vtm, labelled .ply, picture, indices.
+def stack_spine(subject, surfaces, decimated, points, *, vtm, ply, png, indices, plausibility=None):
+    """A subject's personalised vertebrae as one spine: ``vtm``, labelled ``ply``, picture ``png``, ``indices`` JSON.
 
     ``surfaces``, ``decimated`` map level -> (vertices, faces); ``points`` level -> the
     subject's control points.  The indices are measured on ``surfaces``
@@ -135,20 +136,20 @@ def stack_spine(subject, surfaces, decimated, points, outputs, plausibility=None
     from vertebraflow.personalisation.indices import spine_indices
 
     levels = list(surfaces)
-    spine.write_multiblock(outputs.vtm, surfaces)
+    spine.write_multiblock(vtm, surfaces)
     v, f, label = spine.stack(surfaces)
-    io.write_ply(outputs.ply, v, f, normals=mesh.vertex_normals(v, f), point_data={"level": label})
+    io.write_ply(ply, v, f, normals=mesh.vertex_normals(v, f), point_data={"level": label})
     from vertebraflow.views.render import render_spine
 
-    render_spine(surfaces, outputs.png, landmarks_by_level=points,
+    render_spine(surfaces, png, landmarks_by_level=points,
                  title=f"{subject}: personalised vertebrae {', '.join(spine.sorted_levels(levels))}")
-    indices = spine_indices(points, surfaces)
-    indices["subject"] = subject
-    indices["level_labels"] = spine.level_label_map(levels)
+    measured = spine_indices(points, surfaces)
+    measured["subject"] = subject
+    measured["level_labels"] = spine.level_label_map(levels)
     if plausibility is not None:
-        indices["plausibility"] = plausibility
-    io.write_json(indices, outputs.indices)
-    log.info("spine %s: Cobb %s", subject, indices["cobb"])
+        measured["plausibility"] = plausibility
+    io.write_json(measured, indices)
+    log.info("spine %s: Cobb %s", subject, measured["cobb"])
 
 
 def personalisation_accuracy(levels, scans, meshes, landmark_files, table_path, png_path, all_pairs=False,
@@ -215,12 +216,11 @@ def deformation_table(subject_tables, out_path):
     io.write_tsv(rows[[c for c in DEFORMATION_COLUMNS if c != "seconds"]], out_path)
 
 
-def discs_subject(subject, levels, vertebrae_dir, control_points, outputs, disc=None):
+def discs_subject(subject, levels, vertebrae_dir, control_points, *, discs_dir, table, png, disc=None):
     """A subject's intervertebral discs (config ``spine.discs``): one tet mesh per two
-    adjacent personalised vertebrae in the folder ``outputs.discs``
-    (``{upper}_{lower}.vtu``), one table row per consecutive pair (``outputs.table``:
-    heights, volume, tet quality, or why there is none) and the spine with its discs
-    (``outputs.png``). See :mod:`vertebraflow.spine.discs`; a pair without a disc is a warning."""
+    adjacent personalised vertebrae in the folder ``discs_dir``
+    (``{upper}_{lower}.vtu``), one row of the TSV ``table`` per consecutive pair (heights,
+    volume, tet quality, or why there is none) and the spine with its discs (``png``). See :mod:`vertebraflow.spine.discs`; a pair without a disc is a warning."""
     from vertebraflow.spine.discs import COLUMNS, build_discs, pair_name
     from vertebraflow.io.control_points import read_points
     from vertebraflow.views.render import render_spine
@@ -240,10 +240,10 @@ def discs_subject(subject, levels, vertebrae_dir, control_points, outputs, disc=
         log.info("disc %s %s", subject, {k: v for k, v in row.items() if k in ("disc", "status", "tetrahedra",
                                                                                  "volume_mm3", "mean_height_mm",
                                                                                  "reason")})
-    with io.atomic_directory(outputs.discs) as out:
+    with io.atomic_directory(discs_dir) as out:
         for (upper, lower), d in discs.items():
             io.write_vtu(out / f"{pair_name(upper, lower)}.vtu", d["nodes"], d["tets"])
-    io.write_rows_tsv(rows, COLUMNS, outputs.table)
-    render_spine({lv: v["surfaces"][0] for lv, v in vertebrae.items()}, outputs.png,
+    io.write_rows_tsv(rows, COLUMNS, table)
+    render_spine({lv: v["surfaces"][0] for lv, v in vertebrae.items()}, png,
                  title=f"{subject}: personalised vertebrae and {len(discs)} intervertebral disc(s)",
                  discs={f"disc {u}/{lo}": d["surface"] for (u, lo), d in discs.items()})
