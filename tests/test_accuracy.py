@@ -11,7 +11,8 @@ from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation import accuracy as A
 from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.fits import fit_affine, fit_rigid, fit_similarity, principal_stretches
-from vertebraflow.personalisation.surface_distance import TriangleSurface, sample_surface
+from vertebraflow.geometry.mesh import random_surface_points
+from vertebraflow.personalisation.surface_distance import TriangleSurface
 
 from test_landmarks import LEVELS, smooth_mask
 
@@ -38,7 +39,7 @@ def test_surface_distance_equals_vtk(real):
     (v, f), _ = real["L3"]
     (v2, f2), _ = real["L4"]
     v2 = v2 - v2.mean(axis=0) + v.mean(axis=0)        # overlapping, 1-10 mm apart
-    pts, _, _ = sample_surface(v2, f2, 1500, seed=1)
+    pts, _, _ = random_surface_points(v2, f2, 1500, seed=1)
     pts = np.vstack([pts, pts[:200] + 15.0])           # and some far away
     from vertebraflow.meshing.decimate import decimate
 
@@ -55,8 +56,8 @@ def test_surface_distance_equals_vtk(real):
 
 def test_samples_are_on_the_surface_and_deterministic(real):
     (v, f), _ = real["L3"]
-    a, idx, bary = sample_surface(v, f, 400, seed=7)
-    b, _, _ = sample_surface(v, f, 400, seed=7)
+    a, idx, bary = random_surface_points(v, f, 400, seed=7)
+    b, _, _ = random_surface_points(v, f, 400, seed=7)
     np.testing.assert_array_equal(a, b)
     assert mesh.point_to_surface_distance(a, v, f).max() < 1e-9
     np.testing.assert_allclose(bary.sum(axis=1), 1.0)
@@ -64,7 +65,7 @@ def test_samples_are_on_the_surface_and_deterministic(real):
     tri = v[f]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     centroid = (tri.mean(axis=1) * area[:, None]).sum(0) / area.sum()
-    many, _, _ = sample_surface(v, f, 20000, seed=1)
+    many, _, _ = random_surface_points(v, f, 20000, seed=1)
     assert np.linalg.norm(many.mean(axis=0) - centroid) < 0.5
 
 

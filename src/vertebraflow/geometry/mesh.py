@@ -121,9 +121,20 @@ def is_closed_manifold(vertices, faces) -> bool:
             and t["boundary_edges"] == 0 and is_consistently_oriented(faces))
 
 
+def face_normals(vertices, faces, unit=False):
+    """(M, 3) face normals, right-handed (outward for outward faces); length 2 x area unless ``unit``."""
+    v = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300) if unit else n
+
+
+def face_areas(vertices, faces):
+    """(M,) triangle areas (mm^2)."""
+    return 0.5 * np.linalg.norm(face_normals(vertices, faces), axis=1)
+
+
 def surface_area(vertices, faces) -> float:
-    v = np.asarray(vertices)[np.asarray(faces)]
-    return float(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+    return float(face_areas(vertices, faces).sum())
 
 
 def signed_volume(vertices, faces) -> float:
@@ -136,7 +147,7 @@ def vertex_normals(vertices, faces):
     """Area-weighted unit vertex normals (outward for outward-oriented faces)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = face_normals(v, f)
     # scatter-add by bincount per axis: ~10x faster than np.add.at on 1M-face meshes
     idx = f.ravel()
     n = np.column_stack([np.bincount(idx, weights=np.repeat(fn[:, a], 3), minlength=len(v))
@@ -172,19 +183,28 @@ def _distance_filter(points, target_pd):
     return np.abs(vtk_to_numpy(out).astype(np.float64))
 
 
+def random_surface_points(vertices, faces, n, seed=0):
+    """``n`` area-weighted random points on a surface, deterministic for a seed -> (points, face index, barycentric)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]
+    area = face_areas(v, f)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(f), size=int(n), p=area / area.sum())
+    r1, r2 = rng.random(int(n)), rng.random(int(n))
+    s = np.sqrt(r1)
+    bary = np.c_[1 - s, s * (1 - r2), s * r2]
+    points = bary[:, :1] * tri[idx, 0] + bary[:, 1:2] * tri[idx, 1] + bary[:, 2:] * tri[idx, 2]
+    return points, idx, bary
+
+
 def sample_surface(vertices, faces, density_per_mm2=1.0, seed=0):
     """Vertices + face centres + deterministic area-weighted random samples of a surface."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    tri = v[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    n = int(max(1, area.sum() * density_per_mm2))
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(len(f), size=n, p=area / area.sum())
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    samples = (1 - s)[:, None] * tri[idx, 0] + (s * (1 - r2))[:, None] * tri[idx, 1] + (s * r2)[:, None] * tri[idx, 2]
-    return np.concatenate([v[np.unique(f)], tri.mean(axis=1), samples])
+    n = int(max(1, surface_area(v, f) * density_per_mm2))
+    samples, _, _ = random_surface_points(v, f, n, seed)
+    return np.concatenate([v[np.unique(f)], v[f].mean(axis=1), samples])
 
 
 def hausdorff(mesh_a, mesh_b, density_per_mm2=1.0):

@@ -54,19 +54,48 @@ def atomic_directory(path):
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         yield tmp
-        if path.exists():
-            shutil.rmtree(path)
-        _publish(tmp, path, 0o777)  # mkdtemp makes 0700
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700
+        replace_directory(tmp, path)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         _raise_naming(path, exc)
 
 
-def _publish(tmp, path, mode):
-    """Give ``tmp`` the permissions the umask allows for ``mode`` and rename it onto ``path``."""
+@contextlib.contextmanager
+def all_or_none(*paths):
+    """Outputs written together (each atomically): if the block fails, none of ``paths`` is left."""
+    try:
+        yield
+    except BaseException:
+        for p in paths:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(p)
+        raise
+
+
+def replace_directory(tmp, path):
+    """Move the folder ``tmp`` onto ``path``, the old folder out of the way first and removed last."""
+    import shutil
+
+    path = Path(path)
+    trash = None
+    if path.exists():
+        trash = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
+        os.replace(path, trash / path.name)
+    os.replace(tmp, path)
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def _umask():
     umask = os.umask(0)
     os.umask(umask)
-    os.chmod(tmp, mode & ~umask)
+    return umask
+
+
+def _publish(tmp, path, mode):
+    """Give ``tmp`` the permissions the umask allows for ``mode`` and rename it onto ``path``."""
+    os.chmod(tmp, mode & ~_umask())
     os.replace(tmp, path)
 
 

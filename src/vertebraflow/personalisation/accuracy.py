@@ -34,7 +34,9 @@ import numpy as np
 
 from vertebraflow.io.control_points import LANDMARKS
 from .fits import FITS
-from .surface_distance import TriangleSurface, sample_surface
+from vertebraflow.geometry.mesh import random_surface_points
+
+from .surface_distance import TriangleSurface
 
 METHODS = ("rigid", "similarity", "affine", "kriging")
 POINT_SETS = ("six", "extended")
@@ -114,7 +116,7 @@ class Level:
 
         self.vertices, self.faces = (np.asarray(a) for a in surface)
         self.name, self.points = name, points
-        self.samples, _, _ = sample_surface(self.vertices, self.faces, samples,
+        self.samples, _, _ = random_surface_points(self.vertices, self.faces, samples,
                                             seed=seed * 1000 + level_order(name))
         self.surface = TriangleSurface(self.vertices, self.faces, exact=False)
 

@@ -18,6 +18,7 @@ def render_error_map(vertices, faces, distance_mm, path, title="", vmax_mm=None,
     from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+    from vertebraflow.geometry.mesh import face_normals
     from vertebraflow.io import atomic_output
 
     v = np.asarray(vertices, dtype=np.float64)
@@ -27,8 +28,7 @@ def render_error_map(vertices, faces, distance_mm, path, title="", vmax_mm=None,
     cmap = matplotlib.colormaps["viridis"]
     norm = matplotlib.colors.Normalize(0.0, vmax)
     tri = v[f]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n = face_normals(v, f, unit=True)
     lo, hi = v.min(axis=0), v.max(axis=0)
     centre, half = 0.5 * (lo + hi), 0.55 * (hi - lo).max()
 

@@ -136,17 +136,3 @@ class TriangleSurface:
                 d = point_triangle_distance(q, b[..., 0, :], b[..., 1, :], b[..., 2, :]).min(axis=1)
                 out[start:start + 4096] = np.minimum(out[start:start + 4096], d)
         return out
-
-
-def sample_surface(vertices, faces, n, seed=0):
-    """``n`` area-weighted points on a surface, deterministic for a seed -> (points, face index, barycentric)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    tri = v[f]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(len(f), size=int(n), p=area / area.sum())
-    r1, r2 = rng.random(int(n)), rng.random(int(n))
-    s = np.sqrt(r1)
-    bary = np.c_[1 - s, s * (1 - r2), s * r2]
-    return np.einsum("nk,nkj->nj", bary, tri[idx]), idx, bary

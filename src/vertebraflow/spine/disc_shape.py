@@ -46,14 +46,12 @@ class BoneSurface:
     def __init__(self, vertices, faces, name):
         from vtkmodules.vtkFiltersFlowPaths import vtkModifiedBSPTree
 
-        from vertebraflow.geometry.mesh import to_polydata
+        from vertebraflow.geometry.mesh import face_normals, to_polydata
 
         self.name = name
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
-        v = self.vertices[self.faces]
-        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        self.normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        self.normals = face_normals(self.vertices, self.faces, unit=True)
         self.pd = to_polydata(self.vertices, self.faces)
         self.locator = vtkModifiedBSPTree()
         self.locator.SetDataSet(self.pd)

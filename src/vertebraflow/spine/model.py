@@ -157,6 +157,8 @@ def write_multiblock(path_vtm, meshes_by_level):
     """
     from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataWriter
 
+    from vertebraflow.io.files import replace_directory
+
     path_vtm = Path(path_vtm)
     if path_vtm.suffix != ".vtm":
         raise ValueError(f"{path_vtm}: expected a .vtm file name")
@@ -165,10 +167,8 @@ def write_multiblock(path_vtm, meshes_by_level):
     parent.mkdir(parents=True, exist_ok=True)
     stem = path_vtm.stem
     pieces = parent / stem
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path_vtm.name}.", dir=parent))
-    trash = None
-    try:
-        tmp_vtm = tmpdir / path_vtm.name
+    with tempfile.TemporaryDirectory(prefix=f".{path_vtm.name}.", dir=parent) as tmpdir:
+        tmp_vtm = Path(tmpdir) / path_vtm.name
         writer = vtkXMLMultiBlockDataWriter()
         writer.SetFileName(str(tmp_vtm))
         writer.SetInputData(mb)
@@ -182,19 +182,10 @@ def write_multiblock(path_vtm, meshes_by_level):
         got = [(name, len(v), len(f)) for name, (v, f) in back.items()]
         if got != expected:
             raise OSError(f"{path_vtm}: read-back mismatch, wrote {expected}, read {got}")
-        umask = os.umask(0)
-        os.umask(umask)
-        for p in [tmp_vtm, *tmpdir.rglob("*")]:
-            os.chmod(p, (0o777 if p.is_dir() else 0o666) & ~umask)
-        if pieces.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{stem}.old.", dir=parent))
-            os.replace(pieces, trash / stem)
-        tmp_pieces = tmpdir / stem
-        if tmp_pieces.exists():
-            os.replace(tmp_pieces, pieces)
+        # VTK created the files with the umask's permissions; the pieces go first, the .vtm last
+        if (Path(tmpdir) / stem).exists():
+            replace_directory(Path(tmpdir) / stem, pieces)
+        elif pieces.exists():
+            shutil.rmtree(pieces)
         os.replace(tmp_vtm, path_vtm)
-    finally:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-        if trash is not None:
-            shutil.rmtree(trash, ignore_errors=True)
     return path_vtm

@@ -6,12 +6,8 @@ from __future__ import annotations
 
 import logging
 import time
-from pathlib import Path
-
 
 from vertebraflow import io
-
-
 from vertebraflow.geometry import mesh
 from vertebraflow.meshing.marching_cubes import mask_voxel_volume
 
@@ -41,11 +37,10 @@ def ingest(folder, volume_path, geometry_path, series_uid=None, resample_uneven_
                                   keep_description=bool(keep_series_description))
     geometry["seconds"] = time.perf_counter() - t0
     try:
-        io.write_image(image, volume_path)
-        io.write_json(geometry, geometry_path)
+        with io.all_or_none(volume_path, geometry_path):
+            io.write_image(image, volume_path)
+            io.write_json(geometry, geometry_path)
     except OSError as exc:
-        if Path(volume_path).exists():  # both outputs or neither
-            Path(volume_path).unlink()
         raise OSError(exc.errno, f"ingest: {exc.strerror}") from exc
     log.info("ingested %d slices %s from %s", geometry["slice_count"], geometry["size"], folder)
 
