@@ -16,6 +16,9 @@ THORACIC_DICOM = DATA / "ct" / "thoracic_ct_dicom"
 LUMBAR_LABELS = DATA / "ct" / "lumbar_ct_labels.nii.gz"
 LUMBAR_LABEL = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
 
+# tools/ holds generators the tests check and use (example_subjects), not pipeline code
+sys.path.insert(0, str(REPO / "tools"))
+
 
 def copy_slices(src, dst, names=None):
     """Copy a series' files (or only ``names``) into ``dst``, to break the copy, not the original."""

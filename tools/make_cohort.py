@@ -1,7 +1,7 @@
 """Generate a synthetic cohort: a subject sheet and control points for N subjects.
 
 Every subject gets final control points for the given levels, made from the standard
-models' landmarks by :func:`vertebraflow.subjects.synthetic_cohort` (a scoliotic curve
+models' landmarks by :func:`example_subjects.synthetic_cohort` (a scoliotic curve
 with a random Cobb angle and apical axial rotation, plus 0.5 mm noise on every point:
 the six and the extended set). Used by ``benchmarks/bench_cohort.py``;
 run it after the standard models' landmarks exist:
@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io.control_points import read_points, write_csv  # noqa: E402
-from vertebraflow.subjects import synthetic_cohort  # noqa: E402
+from example_subjects import synthetic_cohort  # noqa: E402
 
 
 def make_cohort(standard, levels, n_subjects, out, sheet, seed=0, root=None):

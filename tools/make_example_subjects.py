@@ -19,7 +19,7 @@ scoliosis_demo (L1-L5)
     Each whole level rotated about its own superior axis (axial rotation towards the
     convexity, 15 deg at the apex L3, 7.5 at L2/L4), then about the patient's AP axis
     (+12.5 deg at L1 to -12.5 deg at L5: a C curve convex to the left), then shifted
-    along the curve (vertebraflow.subjects.scoliosis_demo_final_points); all its control
+    along the curve (tools/example_subjects.py: scoliosis_demo_final_points); all its control
     points (the six and the extended set) are written. truth.json holds the imposed
     angles and the indices by their definitions on the rotated standard geometry.
 """
@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io import read_ply, write_json  # noqa: E402
 from vertebraflow.io.control_points import LANDMARKS, read_points, write_csv  # noqa: E402
-from vertebraflow.subjects import paper_subject_fit, scoliosis_demo_final_points  # noqa: E402
+from example_subjects import paper_subject_fit, scoliosis_demo_final_points  # noqa: E402
 
 OUT = REPO / "data" / "subjects"
 COBB_DEG = 25.0

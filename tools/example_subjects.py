@@ -1,5 +1,10 @@
 """Control points of the bundled example subjects (what a subject sheet personalises to).
 
+Not pipeline code: the workflow reads the subjects' control points from ``data/subjects``;
+these generators make them (``tools/make_example_subjects.py``, ``tools/make_cohort.py``)
+and the tests and benchmarks check and use them.  Import it with ``tools/`` on
+``sys.path`` (``tests/conftest.py`` and the tools put it there).
+
 Two generators; both return *final* control points (``{landmark: (3,) array}``, patient
 mm, LPS) in the frame of our standard models, to pair with the *initial* points detected
 on those models (:mod:`vertebraflow.personalisation.control_points`):
@@ -28,9 +33,9 @@ from __future__ import annotations
 import numpy as np
 
 from vertebraflow.io.control_points import LANDMARKS, Landmarks, read_point_pairs
-from .personalisation.fits import _as_array, apply_similarity, similarity_transform  # noqa: F401 (re-exported)
-from .personalisation.indices import (axial_rotation, coronal_angle, endplate_planes, sagittal_angle,
-                                      spine_indices, vertebra_axes)
+from vertebraflow.personalisation.fits import _as_array, apply_similarity, similarity_transform
+from vertebraflow.personalisation.indices import (axial_rotation, coronal_angle, endplate_planes, sagittal_angle,
+                                                  vertebra_axes)
 from vertebraflow.spine.model import sorted_levels
 
 
@@ -278,5 +283,4 @@ def synthetic_cohort(standard_landmarks_by_level, n_subjects, seed=0, max_cobb_d
 
 
 __all__ = ["paper_subject_fit", "paper_subject_final_points", "scoliosis_demo_final_points", "rotated_truth",
-           "synthetic_cohort", "similarity_transform", "apply_similarity", "rotation_about", "frontal_rotation",
-           "spine_indices"]
+           "synthetic_cohort", "rotation_about", "frontal_rotation"]
