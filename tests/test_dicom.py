@@ -17,7 +17,9 @@ import pydicom
 import pytest
 import SimpleITK as sitk
 
-from vertebraflow.io.dicom import DicomError, paper_point_cloud_coordinates, read_series
+from vertebraflow.io.dicom import DicomError, read_series
+
+from oracles import paper_point_cloud_coordinates
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "ct"
 LUMBAR = DATA / "lumbar_ct_dicom"

@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 from vertebraflow.personalisation.kriging import (
-    LANDMARKS, ControlPointError, KrigingDeformation, deform_mesh_points, direct_kriging_evaluate,
-    direct_kriging_solve, drift_basis, self_intersections, tet_inversions,
+    LANDMARKS, ControlPointError, KrigingDeformation, deform_mesh_points, drift_basis, self_intersections,
+    tet_inversions,
 )
 from vertebraflow.io.control_points import read_point_pairs, read_points
 from vertebraflow.geometry.mesh import from_polydata, is_closed_manifold, signed_volume
 
 from conftest import DATA
+from oracles import direct_kriging_evaluate, direct_kriging_solve
 
 PAPER = [DATA / "control_points" / f"paper_subject{i}.csv" for i in (1, 2)]
 COMBOS = [("linear", "constant"), ("linear", "linear"), ("cubic", "linear"),

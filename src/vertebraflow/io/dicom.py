@@ -50,7 +50,7 @@ from vertebraflow.io import dicom_checks as checks
 from vertebraflow.io.dicom_header import HEADER_MAX_BYTES, DicomError, check_codestream_size, read_dataset_bounded, read_header
 from vertebraflow.io.dicom_stack import MAX_TILT_DEG, TILT_METHOD, check_stack, correct_tilt as shear_correct, resample_uniform
 
-__all__ = ["DicomError", "read_series", "resample_uniform", "paper_point_cloud_coordinates", "MAX_TILT_DEG"]
+__all__ = ["DicomError", "read_series", "resample_uniform", "MAX_TILT_DEG"]
 
 logger = logging.getLogger("vertebraflow.io.dicom")
 
@@ -197,21 +197,6 @@ def _peak_voxels(stack, rows, cols):
         steps = round(float(stack.proj[-1] - stack.proj[0]) / float(np.median(np.diff(stack.proj)))) + 1
         total = max(total, current + current // n * steps)
     return total
-
-
-def paper_point_cloud_coordinates(geometry, k, l, slice_index):
-    """Patient coordinates (mm, LPS) of voxel indices, the paper's eq. 1-4.
-
-    The paper writes X = ref_x + k * pixelspace_x, Y = ref_y + l * pixelspace_y
-    and Z = Z_k (the slice position); for an oblique scan the same mapping is
-    ``origin + D @ (spacing * [k, l, slice_index])`` with D the direction
-    cosines, which this evaluates. Arguments broadcast against each other and
-    may be fractional; the result has shape ``broadcast_shape + (3,)``.
-    """
-    index = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (k, l, slice_index))), axis=-1)
-    d = np.asarray(geometry["direction"], dtype=float).reshape(3, 3)
-    scaled = index * np.asarray(geometry["spacing"], dtype=float)
-    return np.asarray(geometry["origin"], dtype=float) + scaled @ d.T
 
 
 # --- helpers -----------------------------------------------------------------

@@ -24,8 +24,8 @@ so the displacement is what is interpolated.
 ``scipy.interpolate.RBFInterpolator(initial, final - initial, kernel, degree, smoothing=nugget)``.
 SciPy writes the linear kernel as ``-r`` (its conditionally positive definite
 sign); that only flips the sign of ``d``, the fitted field is identical.
-:func:`direct_kriging_solve` is an independent plain-numpy solve of the system
-above in the paper's sign convention, used by the tests to check the SciPy fit.
+The tests check the SciPy fit against an independent plain-numpy solve of the
+system above in the paper's sign convention (``tests/oracles.py``).
 
 Control points are checked before solving (:mod:`vertebraflow.personalisation.point_checks`)
 and every problem is a :class:`ControlPointError` naming the file and row of the point
@@ -45,8 +45,8 @@ from vertebraflow.personalisation.point_checks import check_points as _check_poi
 from vertebraflow.personalisation.point_checks import coerce_pair as _coerce_pair
 
 __all__ = [
-    "LANDMARKS", "ControlPointError", "KrigingDeformation", "direct_kriging_solve",
-    "direct_kriging_evaluate", "drift_basis", "deform_mesh_points", "tet_inversions",
+    "LANDMARKS", "ControlPointError", "KrigingDeformation",
+    "drift_basis", "deform_mesh_points", "tet_inversions",
     "self_intersections", "DRIFTS", "KERNELS",
 ]
 
@@ -63,9 +63,6 @@ KERNELS = {
     "thin_plate_spline": lambda h: np.where(h > 0, h ** 2 * np.log(np.where(h > 0, h, 1.0)), 0.0),
 }
 _KERNEL_ALIASES = {"thin_plate": "thin_plate_spline", "tps": "thin_plate_spline"}
-# Sign that makes each kernel conditionally positive definite (SciPy's convention);
-# the nugget is added to the diagonal of that form (the kriging nugget effect).
-_CPD_SIGN = {"linear": -1.0, "cubic": 1.0, "thin_plate_spline": 1.0}
 # Lowest drift degree for which the system is well posed (Fasshauer ch. 8, as SciPy).
 _MIN_DEGREE = {"linear": 0, "cubic": 1, "thin_plate_spline": 1}
 _DRIFT_NAMES = {v: k for k, v in DRIFTS.items()}
@@ -108,43 +105,6 @@ def drift_basis(points, drift="linear"):
         x, y, z = p.T
         cols += [x * x, y * y, z * z, x * y, x * z, y * z]
     return np.column_stack(cols)
-
-
-# ------------------------------------------------------------------ independent reference solve
-def direct_kriging_solve(initial, values, kernel="linear", drift="linear", nugget=0.0):
-    """Solve the paper's eq. 14 dual kriging system directly (numpy only) -> ``(d, c)``.
-
-    ``[[K, P], [P^T, 0]] [d; c] = [v; 0]`` with ``K_ij = K(|x_i - x_j|)`` in the paper's
-    sign convention (``h``, ``h^3``, ``h^2 log h``) and ``P`` = :func:`drift_basis` in
-    raw coordinates. ``values`` is (N,) or (N, k) (k right-hand sides, one
-    factorisation). ``d`` is (N, k), ``c`` (M, k) (squeezed like ``values``).
-    ``nugget`` is added to the diagonal of the kernel's conditionally positive
-    definite form (``-h``, ``h^3``, ``h^2 log h``), i.e. SciPy's ``smoothing``.
-    Independent of SciPy: it is the reference the SciPy-based fit is tested against.
-    """
-    x = np.asarray(initial, dtype=np.float64)
-    v = np.asarray(values, dtype=np.float64)
-    squeeze = v.ndim == 1
-    v = v.reshape(len(x), -1)
-    kernel = _kernel_name(kernel)
-    P = drift_basis(x, drift)
-    n, m = P.shape
-    h = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
-    K = KERNELS[kernel](h) + _CPD_SIGN[kernel] * float(nugget) * np.eye(n)
-    A = np.zeros((n + m, n + m))
-    A[:n, :n], A[:n, n:], A[n:, :n] = K, P, P.T
-    rhs = np.vstack([v, np.zeros((m, v.shape[1]))])
-    sol = np.linalg.solve(A, rhs)
-    d, c = sol[:n], sol[n:]
-    return (d[:, 0], c[:, 0]) if squeeze else (d, c)
-
-
-def direct_kriging_evaluate(points, initial, d, c, kernel="linear", drift="linear"):
-    """Evaluate ``c(x) + sum_i d_i K(|x - x_i|)`` from :func:`direct_kriging_solve`'s output."""
-    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
-    x = np.asarray(initial, dtype=np.float64)
-    h = np.sqrt(((p[:, None, :] - x[None, :, :]) ** 2).sum(-1))
-    return KERNELS[_kernel_name(kernel)](h) @ d + drift_basis(p, drift) @ c
 
 
 # ------------------------------------------------------------------ control point checks
