@@ -350,11 +350,13 @@ def test_deterministic_and_threads(l3_half_mm):
 
 
 def test_surface_stats(l3_3mm):
-    v, f, stats = surface.timed_marching_cubes(l3_3mm)
+    # what the marching_cubes stage records (stages.standard.marching_cubes)
+    v, f = surface.marching_cubes(l3_3mm)
+    stats = mesh.mesh_summary(v, f)
     assert stats["faces"] == len(f) and stats["vertices"] == len(v)
-    assert stats["seconds"] > 0 and stats["area_mm2"] > 0
-    assert stats["mask_volume_mm3"] == pytest.approx(voxel_volume(l3_3mm))
-    assert abs(stats["volume_error_pct"]) < 5
+    assert stats["area_mm2"] > 0
+    assert surface.mask_voxel_volume(l3_3mm) == pytest.approx(voxel_volume(l3_3mm))
+    assert abs(stats["volume_mm3"] - voxel_volume(l3_3mm)) < 0.05 * voxel_volume(l3_3mm)
     assert stats["watertight"] and stats["genus"] == 1
 
 

@@ -26,7 +26,6 @@ physical space, also for anisotropic voxels (checked: 1e-14 mm apart).
 from __future__ import annotations
 
 import functools
-import time
 
 import numpy as np
 
@@ -396,24 +395,3 @@ def marching_cubes(
 def mask_voxel_volume(mask_image, label=None) -> float:
     """Number of inside voxels x voxel volume (mm^3)."""
     return float(np.prod(mask_image.GetSpacing())) * int(_mask_array(mask_image, label).sum())
-
-
-def surface_stats(vertices, faces, seconds: float | None = None, mask_image=None, label=None) -> dict:
-    """``mesh.mesh_summary`` plus ``seconds`` and, given the mask, its voxel volume and the error (%)."""
-    out = _mesh.mesh_summary(vertices, faces)
-    if seconds is not None:
-        out["seconds"] = float(seconds)
-    if mask_image is not None:
-        vox = mask_voxel_volume(mask_image, label)
-        out["mask_volume_mm3"] = vox
-        out["volume_error_pct"] = 100.0 * (out["volume_mm3"] - vox) / vox
-    return out
-
-
-def timed_marching_cubes(mask_image, **kwargs):
-    """:func:`marching_cubes` timed, plus :func:`surface_stats`: (vertices, faces, stats)."""
-    kwargs.pop("return_normals", None)
-    t0 = time.perf_counter()
-    vertices, faces = marching_cubes(mask_image, **kwargs)
-    seconds = time.perf_counter() - t0
-    return vertices, faces, surface_stats(vertices, faces, seconds, mask_image, kwargs.get("label"))
