@@ -273,14 +273,19 @@ def test_l3_boundary_matches_plc_volume_and_reference_surface(l3_fine):
 def test_vtu_roundtrip(l3_fine, tmp_path):
     import meshio
 
+    from vertebraflow.io import read_ply, write_ply, write_vtu
+
     _, r = l3_fine
-    cdt.write_cdt(r, tmp_path / "cdt_surface.ply", tmp_path / "cdt_volume.vtu")
-    got = meshio.read(tmp_path / "cdt_volume.vtu")
+    # written as the cdt stage writes cdt.vtu and cdt_surface.ply (stages.standard.cdt)
+    write_vtu(tmp_path / "cdt.vtu", r["nodes"], r["tets"])
+    write_ply(tmp_path / "cdt_surface.ply", r["surface_vertices"], r["surface_faces"],
+              normals=mesh.vertex_normals(r["surface_vertices"], r["surface_faces"]))
+    got = meshio.read(tmp_path / "cdt.vtu")
     np.testing.assert_array_equal(got.cells_dict["tetra"], r["tets"])
     np.testing.assert_allclose(got.points, r["nodes"], rtol=0, atol=0)
-    np.testing.assert_allclose(got.cell_data_dict["volume_mm3"]["tetra"],
-                               tetmesh.tet_volumes(r["nodes"], r["tets"]))
-    from vertebraflow.io import read_ply
+    # orientation kept: every tet read back has the positive volume it was built with
+    np.testing.assert_array_equal(tetmesh.tet_volumes(got.points, got.cells_dict["tetra"]),
+                                  tetmesh.tet_volumes(r["nodes"], r["tets"]))
     v, f = read_ply(tmp_path / "cdt_surface.ply")
     np.testing.assert_array_equal(f, r["surface_faces"])
     np.testing.assert_allclose(v, r["surface_vertices"])

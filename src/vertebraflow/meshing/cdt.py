@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from vertebraflow.geometry.mesh import compact, is_closed_manifold, orient_outward, signed_volume
-from vertebraflow.meshing.tetmesh import boundary_surface, tet_quality, tet_volumes, tetrahedralize_surface
+from vertebraflow.meshing.tetmesh import boundary_surface, tet_quality, tetrahedralize_surface
 from vertebraflow.meshing.marching_cubes import index_to_physical as _index_to_physical
 
 # --------------------------------------------------------------------------- geometry
@@ -429,20 +429,3 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     }
     return {"points": points, "normals": normals, "plc_vertices": sv, "plc_faces": sf,
             "nodes": nodes, "tets": tets, "surface_vertices": bv, "surface_faces": bf, "stats": stats}
-
-
-def write_cdt(result, surface_path=None, volume_path=None):
-    """Write :func:`build_cdt` output: boundary as PLY (with normals), tets as VTU.
-
-    The VTU carries each tet's signed volume (``volume_mm3``) so quality can be
-    inspected in ParaView without recomputation.
-    """
-    from vertebraflow.io import write_ply, write_vtu
-    from vertebraflow.geometry.mesh import vertex_normals
-
-    if surface_path is not None:
-        v, f = result["surface_vertices"], result["surface_faces"]
-        write_ply(surface_path, v, f, normals=vertex_normals(v, f))
-    if volume_path is not None:
-        nodes, tets = result["nodes"], result["tets"]
-        write_vtu(volume_path, nodes, tets, cell_data={"volume_mm3": tet_volumes(nodes, tets)})
