@@ -88,7 +88,7 @@ def main(argv=None):
                 cpu.append(time.process_time() - c0)
             t = mesh.topology(vd, fd)
             closed = mesh.is_closed_manifold(vd, fd)
-            h = dec.decimation_error((v, f), (vd, fd))
+            h = mesh.hausdorff((v, f), (vd, fd))
             print(f"{name:26} {len(f):6d} {label:20} {statistics.median(wall):6.3f} {statistics.median(cpu):6.3f} "
                   f"{len(vd):5d} {len(fd):5d} {str(closed):>5} {t['genus']:5d} {h['max']:6.3f} {h['mean']:6.3f} "
                   f"{os.getloadavg()[0]:7.2f}   [{info['attempt']}]", flush=True)

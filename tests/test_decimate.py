@@ -87,7 +87,7 @@ def test_l3_fine_to_500(l3_fine):
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
     seconds = time.perf_counter() - t0
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
-    err = dec.decimation_error((v, f), (vd, fd))
+    err = mesh.hausdorff((v, f), (vd, fd))
     assert err["max"] < 4.0 and err["mean"] < 0.5, err
     assert mesh.signed_volume(vd, fd) == pytest.approx(mesh.signed_volume(v, f), rel=0.03)
     assert info["attempt"] == "fast-simplification + quadric" and not info["failed_attempts"]
@@ -102,7 +102,7 @@ def test_l3_coarse_to_500(l3_coarse):
     v, f = l3_coarse
     vd, fd = dec.decimate(v, f, 500)
     check_decimated(l3_coarse, (vd, fd), 500, genus=1)
-    err = dec.decimation_error((v, f), (vd, fd))
+    err = mesh.hausdorff((v, f), (vd, fd))
     assert err["max"] < 4.0, err
 
 
@@ -155,9 +155,10 @@ def test_open_input_rejected(l3_coarse):
 
 
 def test_decimation_error_measures_distance(l3_coarse):
+    # the stage's error measure (stages.standard.decimate): mesh.hausdorff
     v, f = l3_coarse
-    assert dec.decimation_error((v, f), (v, f))["max"] < 1e-6
-    shifted = dec.decimation_error((v, f), (v + [0.0, 0.0, 1.0], f))
+    assert mesh.hausdorff((v, f), (v, f))["max"] < 1e-6
+    shifted = mesh.hausdorff((v, f), (v + [0.0, 0.0, 1.0], f))
     assert 0.3 < shifted["mean"] <= 1.0 + 1e-6 and shifted["max"] == pytest.approx(1.0, abs=1e-6)
 
 
@@ -172,7 +173,7 @@ def opened(real):
 def test_l3_fine_falls_back_when_fast_simplification_breaks(monkeypatch, l3_fine):
     """A broken fast-simplification result (both sizes) or exception must not leak into the result."""
     v, f = l3_fine
-    monkeypatch.setattr(dec, "_fast_simplify", opened(dec._fast_simplify))
+    monkeypatch.setitem(dec._PRE, "fast-simplification", opened(dec._fast_simplify))
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
     failed = info["failed_attempts"]
     assert [a["attempt"] for a in failed] == ["fast-simplification + quadric", "fast-simplification x4 + quadric"]
@@ -183,7 +184,7 @@ def test_l3_fine_falls_back_when_fast_simplification_breaks(monkeypatch, l3_fine
     def broken(*args):
         raise RuntimeError("fast-simplification failed")
 
-    monkeypatch.setattr(dec, "_fast_simplify", broken)
+    monkeypatch.setitem(dec._PRE, "fast-simplification", broken)
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
     assert info["attempt"] == "vtk pre-decimation + quadric"
     assert "fast-simplification failed" in info["failed_attempts"][0]["problems"][0]
@@ -195,7 +196,7 @@ def test_l3_fine_retries_fast_simplification_larger(monkeypatch, l3_fine):
     v, f = l3_fine
     real = dec._fast_simplify
     broken_small = opened(real)
-    monkeypatch.setattr(dec, "_fast_simplify",
+    monkeypatch.setitem(dec._PRE, "fast-simplification",
                         lambda vv, ff, n: broken_small(vv, ff, n) if n == dec.PRE_DECIMATION_FACES else real(vv, ff, n))
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
     assert info["attempt"] == "fast-simplification x4 + quadric"
@@ -205,12 +206,12 @@ def test_l3_fine_retries_fast_simplification_larger(monkeypatch, l3_fine):
 
 def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, l3_fine):
     v, f = l3_fine
-    monkeypatch.setattr(dec, "_fast_simplify", opened(dec._fast_simplify))
+    monkeypatch.setitem(dec._PRE, "fast-simplification", opened(dec._fast_simplify))
 
     def broken(*args):
         raise RuntimeError("vtk failed")
 
-    monkeypatch.setattr(dec, "_pre_decimate", broken)
+    monkeypatch.setitem(dec._PRE, "vtk", broken)
     vd, fd, info = dec.decimate(v, f, 500, return_info=True)
     assert info["attempt"] == "quadric" and "vtk failed" in info["failed_attempts"][-1]["problems"][0]
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
@@ -218,7 +219,7 @@ def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, 
 
 def test_vtk_first_stage_broken_is_rejected(monkeypatch, l3_fine):
     v, f = l3_fine
-    monkeypatch.setattr(dec, "_pre_decimate", opened(dec._pre_decimate))
+    monkeypatch.setitem(dec._PRE, "vtk", opened(dec._pre_decimate))
     vd, fd, info = dec.decimate(v, f, 500, pre_decimate="vtk", return_info=True)
     assert info["failed_attempts"][0]["attempt"] == "vtk pre-decimation + quadric"
     assert info["attempt"] == "quadric"

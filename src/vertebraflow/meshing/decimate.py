@@ -130,7 +130,8 @@ def _pre_decimate(vertices, faces, target_faces):
     return _mesh.from_polydata(pro.GetOutput())
 
 
-_PRE = {"fast-simplification": "_fast_simplify", "vtk": "_pre_decimate"}
+#: first-stage decimator of each ``pre_decimate`` name
+_PRE = {"fast-simplification": _fast_simplify, "vtk": _pre_decimate}
 
 
 def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
@@ -193,8 +194,7 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
             if pre not in pre_allowed or len(f_in) < 2 * pre_target:
                 continue  # small input: MeshLab alone is fast enough
             try:
-                first_stage = globals()[_PRE[pre]]  # looked up at call time: tests patch it
-                v_pre, f_pre = first_stage(v_in, f_in, pre_target)
+                v_pre, f_pre = _PRE[pre](v_in, f_in, pre_target)
             except Exception as exc:  # noqa: BLE001 - any first-stage failure: next attempt
                 info["failed_attempts"].append({"attempt": attempt["name"], "problems": [repr(exc)]})
                 continue
@@ -231,13 +231,3 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
             return (v_out, f_out, info) if return_info else (v_out, f_out)
         info["failed_attempts"].append({"attempt": attempt["name"], "problems": problems})
     raise RuntimeError(f"decimation to {target_faces} faces failed the topology checks: {info['failed_attempts']}")
-
-
-def decimation_error(full, decimated, density_per_mm2: float = 1.0) -> dict:
-    """Symmetric surface distance (mm) between the full and the decimated mesh.
-
-    ``full`` and ``decimated`` are ``(vertices, faces)`` pairs; returns
-    ``mesh.hausdorff``'s dict: ``max`` (symmetric Hausdorff), ``mean``,
-    ``a_to_b_max`` (full -> decimated) and ``b_to_a_max``.
-    """
-    return _mesh.hausdorff(full, decimated, density_per_mm2=density_per_mm2)
