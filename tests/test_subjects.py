@@ -9,11 +9,11 @@ from scipy.spatial.distance import pdist
 
 from vertebraflow.personalisation.kriging import KrigingDeformation
 from vertebraflow.io.control_points import LANDMARKS, read_point_pairs
-from vertebraflow.personalisation.fits import apply_similarity, similarity_transform
+from vertebraflow.personalisation.fits import similarity_transform
 from vertebraflow.personalisation.indices import spine_indices, vertebra_axes
 
 from example_subjects import (  # tools/, on sys.path by conftest
-    paper_subject_final_points, paper_subject_fit, scoliosis_demo_final_points, synthetic_cohort,
+    apply_similarity, paper_subject_final_points, paper_subject_fit, scoliosis_demo_final_points, synthetic_cohort,
 )
 
 from conftest import DATA

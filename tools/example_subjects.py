@@ -33,10 +33,18 @@ from __future__ import annotations
 import numpy as np
 
 from vertebraflow.io.control_points import LANDMARKS, Landmarks, read_point_pairs
-from vertebraflow.personalisation.fits import _as_array, apply_similarity, similarity_transform
+from vertebraflow.personalisation.fits import _as_array, similarity_transform
 from vertebraflow.personalisation.indices import (axial_rotation, coronal_angle, endplate_planes, sagittal_angle,
                                                   vertebra_axes)
 from vertebraflow.spine.model import sorted_levels
+
+
+def apply_similarity(points, s, R, t):
+    """``s R p + t`` for (N, 3) arrays or ``{name: (3,)}`` dicts (returns the same kind)."""
+    if isinstance(points, dict):
+        return Landmarks({n: s * R @ np.asarray(p, dtype=np.float64) + t for n, p in points.items()})
+    p = np.asarray(points, dtype=np.float64)
+    return s * p @ R.T + t
 
 
 def _rms(a, b):
@@ -282,5 +290,5 @@ def synthetic_cohort(standard_landmarks_by_level, n_subjects, seed=0, max_cobb_d
     return out
 
 
-__all__ = ["paper_subject_fit", "paper_subject_final_points", "scoliosis_demo_final_points", "rotated_truth",
+__all__ = ["apply_similarity", "paper_subject_fit", "paper_subject_final_points", "scoliosis_demo_final_points", "rotated_truth",
            "synthetic_cohort", "rotation_about", "frontal_rotation"]

@@ -68,16 +68,6 @@ def similarity_transform(src, dst, allow_reflection=False):
     return s, R, t
 
 
-def apply_similarity(points, s, R, t):
-    """``s R p + t`` for (N, 3) arrays or ``{name: (3,)}`` dicts (returns the same kind)."""
-    from vertebraflow.io.control_points import Landmarks
-
-    if isinstance(points, dict):
-        return Landmarks({n: s * R @ np.asarray(p, dtype=np.float64) + t for n, p in points.items()})
-    p = np.asarray(points, dtype=np.float64)
-    return s * p @ R.T + t
-
-
 def fit_rigid(src, dst):
     """Best rotation + translation (Kabsch) -> ``(R, t)``."""
     x, y = _pair(src, dst)
