@@ -47,16 +47,6 @@ def _typed_row(row: dict, schema: dict) -> dict:
     return out
 
 
-def read_sheet(path, schema_path, id_column):
-    """Read and validate a TSV sheet; return a list of row dicts (empty cells dropped).
-
-    Raises :class:`SheetError` listing every schema error and duplicate id.
-    """
-    rows, problems = read_rows(path, schema_path, id_column)
-    raise_problems(path, problems)
-    return rows
-
-
 def raise_problems(path, problems):
     if problems:
         raise SheetError(f"sheet {path} has {len(problems)} problem(s):\n  - " + "\n  - ".join(problems))
