@@ -26,13 +26,14 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
+sys.path.insert(0, str(REPO / "tests"))  # oracles: the exact VTK distance
 
 from vertebraflow import io  # noqa: E402
 
-from vertebraflow.geometry import mesh
 from vertebraflow.meshing.tetmesh import boundary_surface  # noqa: E402
 from vertebraflow.spine.discs import build_discs  # noqa: E402
 from vertebraflow.io.control_points import read_points  # noqa: E402
+from oracles import point_to_surface_distance  # noqa: E402
 
 COLUMNS = ["spine", "disc", "status", "seconds", "tetrahedra", "min_dihedral_deg", "p1_tet_min_dihedral_deg",
            "volume_mm3", "outline_area_mm2", "centre_height_mm", "mean_height_mm", "min_height_mm", "max_height_mm",
@@ -51,7 +52,7 @@ def plate_distances(disc, upper, lower):
     n = disc["plate_vertices"]
     out = []
     for plate, bone in ((v[:n], upper), (v[n:2 * n], lower)):
-        out.append(np.min([mesh.point_to_surface_distance(plate, bv, bf) for bv, bf in bone["surfaces"]], axis=0))
+        out.append(np.min([point_to_surface_distance(plate, bv, bf) for bv, bf in bone["surfaces"]], axis=0))
     return np.concatenate(out)
 
 

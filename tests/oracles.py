@@ -82,3 +82,32 @@ def paper_point_cloud_coordinates(geometry, k, l, slice_index):
     d = np.asarray(geometry["direction"], dtype=float).reshape(3, 3)
     scaled = index * np.asarray(geometry["spacing"], dtype=float)
     return np.asarray(geometry["origin"], dtype=float) + scaled @ d.T
+
+
+def point_to_surface_distance(points, vertices, faces):
+    """Unsigned distance (mm) from each point to the closest point of a triangle surface.
+
+    VTK's ``vtkImplicitPolyDataDistance`` (exact closest point on the triangles, ~70 us
+    a point): the reference for the pipeline's vectorised distances
+    (:mod:`vertebraflow.personalisation.surface_distance`) and the tests' measure of how
+    far points lie from a surface.
+    """
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkDoubleArray, vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+    from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
+
+    pts = vtkPoints()
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(vertices, dtype=np.float64), deep=True))
+    faces = np.asarray(faces, dtype=np.int64)
+    cells = vtkCellArray()
+    cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64), deep=True),
+                  numpy_to_vtkIdTypeArray(faces.ravel().copy(), deep=True))
+    surface = vtkPolyData()
+    surface.SetPoints(pts)
+    surface.SetPolys(cells)
+    dist = vtkImplicitPolyDataDistance()
+    dist.SetInput(surface)
+    out = vtkDoubleArray()
+    dist.FunctionValue(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), deep=True), out)
+    return np.abs(vtk_to_numpy(out).astype(np.float64))

@@ -5,8 +5,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vertebraflow.geometry import mesh
-
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation import accuracy as A
 from vertebraflow.personalisation.control_points import detect_control_points
@@ -14,6 +12,7 @@ from vertebraflow.personalisation.fits import fit_affine, fit_rigid, fit_similar
 from vertebraflow.personalisation.surface_distance import TriangleSurface, sample_surface
 
 from test_landmarks import LEVELS, smooth_mask
+from oracles import point_to_surface_distance
 
 
 def random_rotation(rng):
@@ -43,11 +42,11 @@ def test_surface_distance_equals_vtk(real):
     from vertebraflow.meshing.decimate import decimate
 
     for V, F in ((v, f), decimate(v, f, target_vertices=1500)):   # fine and uneven triangles
-        ref = mesh.point_to_surface_distance(pts, V, F)
+        ref = point_to_surface_distance(pts, V, F)
         exact = TriangleSurface(V, F, exact=True).distance(pts)
         np.testing.assert_allclose(exact, ref, atol=1e-9)
     quick = TriangleSurface(v, f, exact=False).distance(pts)
-    ref = mesh.point_to_surface_distance(pts, v, f)
+    ref = point_to_surface_distance(pts, v, f)
     err = quick - ref
     assert err.min() > -1e-9                            # never too close: a real triangle's distance
     assert (err > 1e-6).mean() < 0.005 and err.max() < 0.05, (err.max(), (err > 1e-6).sum())
@@ -58,7 +57,7 @@ def test_samples_are_on_the_surface_and_deterministic(real):
     a, idx, bary = sample_surface(v, f, 400, seed=7)
     b, _, _ = sample_surface(v, f, 400, seed=7)
     np.testing.assert_array_equal(a, b)
-    assert mesh.point_to_surface_distance(a, v, f).max() < 1e-9
+    assert point_to_surface_distance(a, v, f).max() < 1e-9
     np.testing.assert_allclose(bary.sum(axis=1), 1.0)
     # area-weighted: the samples' mean is the surface's area centroid
     tri = v[f]

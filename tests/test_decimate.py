@@ -12,6 +12,8 @@ from vertebraflow.meshing import decimate as dec
 from vertebraflow.geometry import mesh
 from vertebraflow.meshing import marching_cubes as surface
 
+from oracles import point_to_surface_distance
+
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 L3 = 29
 
@@ -46,7 +48,7 @@ def check_decimated(full, out, target, genus, components=1):
     assert mesh.signed_volume(v, f) > 0
     assert dec.euler_characteristic(v, f) == dec.euler_characteristic(vf, ff)
     # no vertex appears from nowhere: every decimated vertex is close to the full surface
-    assert mesh.point_to_surface_distance(v, vf, ff).max() < 4.0
+    assert point_to_surface_distance(v, vf, ff).max() < 4.0
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,7 @@ from vertebraflow.spine.discs import DiscError, adjacent_pairs, build_disc, buil
 from vertebraflow.io.control_points import read_points
 
 from conftest import make_workdir, snakemake
+from oracles import point_to_surface_distance
 from test_fe_export import read_feb, sorted_rows
 
 LUMBAR = ["L1", "L2", "L3", "L4", "L5"]
@@ -96,7 +97,7 @@ def check_disc(disc, upper, lower):
     top, bottom = facing_plates(nodes, tets, axis)
     for plate, bone in ((top, upper), (bottom, lower)):
         assert len(plate) > 300
-        d = np.min([mesh.point_to_surface_distance(plate, v, f) for v, f in bone["surfaces"]], axis=0)
+        d = np.min([point_to_surface_distance(plate, v, f) for v, f in bone["surfaces"]], axis=0)
         assert np.percentile(d, 95) <= 1.0 and d.max() <= 1.6, (np.percentile(d, [50, 95, 100]))
     # between the two end plate centres, along the spine
     centre = nodes[tets].mean(axis=1).mean(axis=0)

@@ -19,13 +19,12 @@ import SimpleITK as sitk
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vertebraflow.geometry import mesh
-
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.io.control_points import EXTENDED, LANDMARKS
 from vertebraflow.personalisation.control_points import LandmarkError, detect_control_points
 
 from conftest import LUMBAR_LABELS as LABELS
+from oracles import point_to_surface_distance
 
 LEVELS = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
 T12 = 32
@@ -215,7 +214,7 @@ def test_end_plate_centres_bound_the_body(levels, level):
 def test_points_on_the_surface(levels, level):
     mask, (v, f), pts, _ = levels[level]
     p = np.array(list(pts.values()))
-    d_mesh = mesh.point_to_surface_distance(p, v, f)
+    d_mesh = point_to_surface_distance(p, v, f)
     assert d_mesh.max() < 2.0, dict(zip(pts, d_mesh.round(2)))
     d_vox, _ = cKDTree(boundary_points(mask)).query(p)       # independent of the mesh
     assert d_vox.max() < 2.0, dict(zip(pts, d_vox.round(2)))

@@ -13,6 +13,7 @@ from vertebraflow import io
 from vertebraflow.geometry import mesh
 
 from conftest import LUMBAR_DICOM, LUMBAR_LABEL, THORACIC_DICOM, make_workdir, snakemake
+from oracles import point_to_surface_distance
 
 LEVELS = ["L1", "L2", "L3", "L4", "L5", "T12"]
 pytestmark = pytest.mark.slow
@@ -180,7 +181,7 @@ def test_landmarks_on_surface_left_is_left_superior_is_up(workflow_run, level):
     assert list(pts) == list(LANDMARKS) + list(EXTENDED)
     assert read_points(std(workflow_run, level, "landmarks.mrk.json")).keys() == pts.keys()
     v, f = io.read_ply(std(workflow_run, level, "mc.ply"))
-    d = mesh.point_to_surface_distance(np.array(list(pts.values())), v, f)
+    d = point_to_surface_distance(np.array(list(pts.values())), v, f)
     assert d.max() <= 2.0, d
     for end in ("superior", "inferior"):  # LPS: +x is patient left, +z superior
         assert pts[f"left_pedicle_{end}"][0] > pts[f"right_pedicle_{end}"][0] + 20

@@ -133,11 +133,6 @@ def orient_outward(vertices, faces):
     return faces
 
 
-def point_to_surface_distance(points, vertices, faces):
-    """Unsigned distance (mm) from each point to the closest point of the triangle surface."""
-    return _distance_filter(points, to_polydata(vertices, faces))
-
-
 def _distance_filter(points, target_pd):
     # vtkImplicitPolyDataDistance gives the exact closest-point distance to triangles,
     # vectorised over a whole point array in C++.

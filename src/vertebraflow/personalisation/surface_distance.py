@@ -1,6 +1,6 @@
 """Point-to-triangle-surface distances, vectorised, for many surfaces in a loop.
 
-:func:`vertebraflow.geometry.mesh.point_to_surface_distance` (VTK's implicit distance) costs
+VTK's exact distance (``vtkImplicitPolyDataDistance``, the tests' reference) costs
 ~70 us per point: 0.2 s for 3,000 points.  The accuracy table needs ~2,600 symmetric
 distances, so here the candidate triangles of each point are the ``k`` with the nearest
 centroids (SciPy's cKDTree) and the closest point on each candidate is computed with
