@@ -197,7 +197,6 @@ def test_index_to_physical_matches_simpleitk():
     idx = rng.uniform(-2, 50, size=(20, 3))
     ref = np.array([img.TransformContinuousIndexToPhysicalPoint(tuple(map(float, q))) for q in idx])
     assert np.allclose(surface.index_to_physical(img, idx), ref, atol=1e-9)
-    assert np.allclose(surface.physical_to_index(img, ref), idx, atol=1e-9)
     # axis-aligned grid (a one-multiply path), float32 and integer indices
     img = ellipsoid_mask(direction=np.diag([1.0, -1.0, 1.0]))
     for q in (idx.astype(np.float32), np.rint(idx).astype(np.int64)):

@@ -85,12 +85,6 @@ def index_to_physical(image, index):
     return out
 
 
-def physical_to_index(image, points):
-    """Inverse of :func:`index_to_physical`: (N,3) mm -> (N,3) continuous (i,j,k) index."""
-    origin, a = index_to_physical_matrix(image)
-    return np.linalg.solve(a, (np.asarray(points, dtype=np.float64) - origin).T).T
-
-
 def _mask_array(mask_image, label=None):
     """Boolean (z, y, x) array of the inside voxels."""
     _check_mask(mask_image)
