@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from vertebraflow.personalisation.kriging import (
-    LANDMARKS, ControlPointError, KrigingDeformation, deform_mesh_points, drift_basis, self_intersections,
-    tet_inversions,
+    LANDMARKS, ControlPointError, KrigingDeformation, drift_basis, self_intersections, tet_inversions,
 )
 from vertebraflow.io.control_points import read_point_pairs, read_points
 from vertebraflow.geometry.mesh import from_polydata, is_closed_manifold, signed_volume
@@ -82,7 +81,7 @@ def test_affine_map_of_landmarks_is_affine_on_every_vertex(paper1, kernel):
     initial = paper1[0]
     final = {n: A @ p + t for n, p in initial.items()}
     v, _ = _sphere(np.mean(list(initial.values()), axis=0), 60.0)
-    moved = deform_mesh_points(v, initial, final, drift="linear", kernel=kernel)
+    moved = KrigingDeformation(initial, final, drift="linear", kernel=kernel).apply(v)
     assert np.abs(moved - (v @ A.T + t)).max() < 1e-6
 
 
@@ -93,7 +92,7 @@ def test_constant_drift_does_not_reproduce_affine(paper1):
     initial = paper1[0]
     final = {n: A @ p + t for n, p in initial.items()}
     v, _ = _sphere(np.mean(list(initial.values()), axis=0), 60.0)
-    moved = deform_mesh_points(v, initial, final, drift="constant")
+    moved = KrigingDeformation(initial, final, drift="constant").apply(v)
     assert np.abs(moved - (v @ A.T + t)).max() > 1.0
 
 
@@ -327,11 +326,11 @@ def test_deformed_tet_grid_has_no_inversions(paper1):
     initial = np.array([paper1[0][n] for n in LANDMARKS])
     g, tets = _tet_grid(initial.min(0) - 10, initial.max(0) + 10, 10)
     assert tet_inversions(g, tets) == 0
-    assert tet_inversions(deform_mesh_points(g, *paper1), tets) == 0
+    assert tet_inversions(KrigingDeformation(*paper1).apply(g), tets) == 0
     # a folding deformation is detected: swap two landmarks' targets
     fin = dict(paper1[1])
     fin["left_pedicle_superior"], fin["right_pedicle_superior"] = fin["right_pedicle_superior"], fin["left_pedicle_superior"]
-    assert tet_inversions(deform_mesh_points(g, paper1[0], fin), tets) > 0
+    assert tet_inversions(KrigingDeformation(paper1[0], fin).apply(g), tets) > 0
 
 
 def test_self_intersections():

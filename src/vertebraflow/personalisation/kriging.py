@@ -46,7 +46,7 @@ from vertebraflow.personalisation.point_checks import coerce_pair as _coerce_pai
 
 __all__ = [
     "LANDMARKS", "ControlPointError", "KrigingDeformation",
-    "drift_basis", "deform_mesh_points", "tet_inversions",
+    "drift_basis", "tet_inversions",
     "self_intersections", "DRIFTS", "KERNELS",
 ]
 
@@ -275,14 +275,6 @@ class KrigingDeformation:
     def __repr__(self):
         return (f"KrigingDeformation({len(self.initial)} points, drift={self.drift!r}, "
                 f"kernel={self.kernel!r}, nugget={self.nugget:g}, prealign={self.prealign!r})")
-
-
-def deform_mesh_points(points, initial, final, **kw):
-    """Move ``points`` (N, 3) by the kriging field through ``initial -> final``.
-
-    Keyword arguments go to :class:`KrigingDeformation` (drift, kernel, nugget, ...).
-    """
-    return KrigingDeformation(initial, final, **kw).apply(points)
 
 
 # ------------------------------------------------------------------ quality checks after deforming
