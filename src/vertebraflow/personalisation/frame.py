@@ -86,14 +86,6 @@ class FrameGrid:
     def to_index(self, u):
         return (np.asarray(u, dtype=np.float64) - self.lo) / self.sp
 
-    def inside(self, u):
-        """True where the frame points ``u`` (N, 3) fall in a bone voxel."""
-        i = np.round(self.to_index(np.atleast_2d(u))).astype(int)
-        ok = np.all((i >= 0) & (i < np.array(self.arr.shape[::-1])), axis=1)
-        out = np.zeros(len(i), dtype=bool)
-        out[ok] = self.arr[i[ok, 2], i[ok, 1], i[ok, 0]]
-        return out
-
 
 def find_canal(grid):
     """Largest enclosed hole of the projection along the frame's superior axis."""
