@@ -44,11 +44,7 @@ from vertebraflow.personalisation.point_checks import check_flat as _check_flat
 from vertebraflow.personalisation.point_checks import check_points as _check_points
 from vertebraflow.personalisation.point_checks import coerce_pair as _coerce_pair
 
-__all__ = [
-    "LANDMARKS", "ControlPointError", "KrigingDeformation",
-    "drift_basis", "tet_inversions",
-    "self_intersections", "DRIFTS", "KERNELS",
-]
+__all__ = ["LANDMARKS", "ControlPointError", "KrigingDeformation", "drift_basis", "DRIFTS", "KERNELS"]
 
 #: what the field is built on: the kriging alone, or a rigid / similarity map plus kriging
 PREALIGN = ("none", "rigid", "similarity")
@@ -275,27 +271,3 @@ class KrigingDeformation:
     def __repr__(self):
         return (f"KrigingDeformation({len(self.initial)} points, drift={self.drift!r}, "
                 f"kernel={self.kernel!r}, nugget={self.nugget:g}, prealign={self.prealign!r})")
-
-
-# ------------------------------------------------------------------ quality checks after deforming
-def tet_inversions(nodes, tets) -> int:
-    """Tets with ``det[v1-v0, v2-v0, v3-v0] <= 0`` (inverted or flat; VTK orientation)."""
-    t = np.asarray(tets, dtype=np.int64)
-    if len(t) == 0:
-        return 0
-    p = np.asarray(nodes, dtype=np.float64)[t]
-    det = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
-    return int((~(det > 0)).sum())  # NaN counts as inverted
-
-
-def self_intersections(vertices, faces) -> int:
-    """Faces of a triangle mesh that intersect another face of it (MeshLab's test)."""
-    import pymeshlab
-
-    faces = np.asarray(faces)
-    if len(faces) == 0:
-        return 0
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), faces.astype(np.int32)))
-    ms.compute_selection_by_self_intersections_per_face()  # returns None; result is the selection
-    return int(np.asarray(ms.current_mesh().face_selection_array()).sum())
