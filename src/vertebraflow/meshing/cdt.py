@@ -26,7 +26,7 @@ import numpy as np
 
 from vertebraflow.geometry.mesh import compact, is_closed_manifold, meshset, orient_outward, signed_volume
 from vertebraflow.meshing.tetmesh import tetrahedralize_surface
-from vertebraflow.geometry.tets import boundary_surface, tet_quality, tet_volumes
+from vertebraflow.geometry.tets import boundary_surface, tet_quality
 from vertebraflow.geometry.image import grid, index_to_physical
 from vertebraflow.meshing.errors import MeshingError
 
@@ -416,20 +416,3 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     }
     return {"points": points, "normals": normals, "plc_vertices": sv, "plc_faces": sf,
             "nodes": nodes, "tets": tets, "surface_vertices": bv, "surface_faces": bf, "stats": stats}
-
-
-def write_cdt(result, surface_path=None, volume_path=None):
-    """Write :func:`build_cdt` output: boundary as PLY (with normals), tets as VTU.
-
-    The VTU carries each tet's signed volume (``volume_mm3``) so quality can be
-    inspected in ParaView without recomputation.
-    """
-    from vertebraflow.io import write_ply, write_vtu
-    from vertebraflow.geometry.mesh import vertex_normals
-
-    if surface_path is not None:
-        v, f = result["surface_vertices"], result["surface_faces"]
-        write_ply(surface_path, v, f, normals=vertex_normals(v, f))
-    if volume_path is not None:
-        nodes, tets = result["nodes"], result["tets"]
-        write_vtu(volume_path, nodes, tets, cell_data={"volume_mm3": tet_volumes(nodes, tets)})
