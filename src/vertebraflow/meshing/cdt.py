@@ -1,22 +1,19 @@
 """Constrained-Delaunay branch: contour point cloud -> surface -> tetrahedral mesh.
 
-This follows the paper's second modelling route and deliberately does *not* start
-from the marching-cubes mesh (another module builds that), so comparing the two
-surfaces measures the difference between the methods rather than a copy of one.
+The paper's second modelling route; it deliberately does *not* start from the
+marching-cubes mesh, so comparing the two surfaces measures the methods, not a copy.
 
-1. :func:`contour_point_cloud` traces every axial slice of the binary mask
-   (eq. 1-4 of the paper, generalised to any image direction) and adds the end-cap
-   points where a slice's region is not covered by its neighbour slice.
+1. :func:`contour_point_cloud` traces every axial slice of the mask (eq. 1-4 of the
+   paper, any image direction) plus end-cap points where a neighbour slice is empty.
 2. :func:`surface_from_point_cloud` connects the oriented cloud into a closed
-   2-manifold (screened Poisson) and remeshes it isotropically into well-shaped,
-   near-Delaunay triangles.
-3. :func:`~vertebraflow.meshing.tetmesh.tetrahedralize` fills the surface with TetGen's constrained, quality
-   Delaunay tetrahedralization (``p`` keeps the surface as a PLC, ``q`` bounds the
-   radius-edge ratio).
+   2-manifold (screened Poisson) and remeshes it into near-Delaunay triangles.
+3. :func:`~vertebraflow.meshing.tetmesh.tetrahedralize` fills it with TetGen's
+   constrained quality Delaunay tetrahedralization (``p`` keeps the PLC, ``q`` bounds it).
 
 Arrays follow :mod:`vertebraflow.geometry.mesh`: vertices (N, 3) float64 patient mm (LPS),
 faces (M, 3) counter-clockwise seen from outside, tets (K, 4) with
-``det[v1-v0, v2-v0, v3-v0] > 0`` (VTK's VTK_TETRA convention).
+``det[v1-v0, v2-v0, v3-v0] > 0`` (VTK's VTK_TETRA convention). The defaults below were
+measured on the bundled L1-L5 at 1 and 0.5 mm: see docs/tuning.md, "CDT".
 """
 from __future__ import annotations
 
@@ -25,13 +22,40 @@ import time
 import numpy as np
 
 from vertebraflow.geometry.mesh import compact, is_closed_manifold, meshset, orient_outward, signed_volume
-from vertebraflow.meshing.tetmesh import tetrahedralize_surface
+from vertebraflow.meshing.tetmesh import (MIN_DIHEDRAL_DEG, OPT_MAX_DIHEDRAL_DEG, QUALITY, TETWILD_EPSILON,
+                                           tetrahedralize_surface)
 from vertebraflow.geometry.tets import boundary_surface, tet_quality, tet_volumes
 from vertebraflow.geometry.image import grid, index_to_physical
 from vertebraflow.meshing.errors import MeshingError
 
+#: Target contour-sample spacing (mm): a one-voxel process tip survives Poisson.
+POINT_SPACING_MM = 0.5
+#: Screened-Poisson octree depth when the caller fixes none (~0.85 mm cells for a lumbar vertebra).
+POISSON_DEPTH = 7
+#: Octree span / cloud extent in MeshLab's Poisson, and the smallest depth :func:`auto_poisson_depth` gives.
+POISSON_OCTREE_SCALE = 1.1
+MIN_POISSON_DEPTH = 4
+#: Poisson point weight on grids coarser than POINT_WEIGHT_SWITCH_MM (mm) and on finer ones.
+POINT_WEIGHT_COARSE = 10.0
+POINT_WEIGHT_FINE = 100.0
+POINT_WEIGHT_SWITCH_MM = 0.75
+#: Poisson octree: minimum samples per node, Gauss-Seidel relaxations per level, complete depth.
+SAMPLES_PER_NODE = 1.0
+POISSON_ITERS = 2
+POISSON_FULL_DEPTH = 3
+#: Isotropic-remesh target edge (mm): near-equilateral triangles let TetGen refine quickly.
+EDGE_LENGTH_MM = 1.2
+#: Farthest (mm) the remesh may move the surface from the Poisson surface (keeps thin processes).
+MAX_SURFACE_DIST_MM = 0.25
+#: Remesh iterations on a Poisson surface no finer than the automatic depth, and on a finer one.
+REMESH_ITERATIONS = 3
+REMESH_ITERATIONS_FINE = 10
+#: Crease angle (deg) the remesh preserves: the Poisson surface has no true creases.
+FEATURE_DEG = 60.0
+
+
 # ------------------------------------------------------------------ 1. point cloud
-def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5):
+def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=POINT_SPACING_MM):
     """Contour points of every axial slice plus end-cap points, with outward normals.
 
     Parameters
@@ -40,19 +64,14 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
         Binary mask (non-zero = inside), any origin/spacing/direction.
     normal_sigma_mm : float or None
         Gaussian sigma (mm, same on every axis) of the smoothed mask whose gradient
-        gives the normals; None = the largest voxel spacing. One voxel removes the
-        staircase without merging nearby walls; a physical rather than per-voxel
-        sigma keeps normals unbiased on anisotropic grids (on a 1.0 x 0.5 mm
-        cylinder: 95th-percentile normal error 7 deg vs 18 deg with 1 voxel per axis).
+        gives the normals; None = the largest voxel spacing (removes the staircase, keeps
+        walls apart; physical, so unbiased on anisotropic grids: docs/tuning.md).
     subdivide : int or None
-        Samples per voxel edge: 1 keeps the traced contour vertices and one cap
-        point per exposed pixel face; n > 1 adds n-1 points on every contour
-        segment and an n x n grid on every cap face. None: the smallest n giving
-        in-plane samples no further apart than ``point_spacing_mm``.
+        Samples per voxel edge: 1 keeps the contour vertices and one cap point per
+        exposed pixel face; n > 1 adds n-1 points per contour segment and n x n per cap
+        face. None: the smallest n with in-plane samples <= ``point_spacing_mm`` apart.
     point_spacing_mm : float
-        Target sample spacing for ``subdivide=None``. 0.5 mm: on L3 a 1 mm mask's
-        raw cloud (one point per pixel edge) was too sparse for Poisson to keep a
-        one-voxel process tip (3.1 mm Hausdorff); doubling the samples gave 0.34 mm.
+        Target sample spacing for ``subdivide=None`` (:data:`POINT_SPACING_MM`).
 
     Returns
     -------
@@ -61,13 +80,10 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
 
     Notes
     -----
-    Contours are traced with ``skimage.measure.find_contours`` at level 0.5 on each
-    zero-padded slice (padding closes contours touching the image border), so the
-    in-plane points lie half way between an inside and an outside pixel centre. The
-    caps lie at the same half-way level between slices: wherever a pixel is inside
-    on slice k but outside on slice k+1 (or k-1, or beyond the image) a point at
-    slice index k +- 0.5 is added. Without these, the top and bottom of the bone and
-    every overhang would have no samples and the surface could not close there.
+    ``skimage.measure.find_contours`` at level 0.5 on each zero-padded slice (padding
+    closes contours at the image border): points half way between inside and outside
+    pixel centres. Caps at slice index k +- 0.5 where a pixel is inside on slice k but not
+    on k+-1: without them the top, bottom and overhangs could not close.
     """
     import SimpleITK as sitk
     from scipy import ndimage
@@ -77,8 +93,7 @@ def contour_point_cloud(mask_image, normal_sigma_mm=None, subdivide=None, point_
     if not arr.any():
         raise ValueError("empty mask: no contour points")
     # Work on the mask's bounding box: everything outside it is background, so the
-    # contours, caps and (zero-padded) smoothing are identical, and dropping the
-    # segmentation ROI's margin saved ~0.07 s of 0.42 s on the 0.5 mm L3 mask.
+    # contours, caps and (zero-padded) smoothing are identical, and faster (docs/tuning.md).
     box = ndimage.find_objects(arr.astype(np.uint8))[0]
     arr = arr[box]
     offset = np.array([box[2].start, box[1].start, box[0].start], dtype=np.float64)  # (col, row, slice)
@@ -158,74 +173,42 @@ def _largest_component(faces):
     return f[flab == np.bincount(flab).argmax()]
 
 
-def surface_from_point_cloud(points, normals, poisson_depth=7, edge_length_mm=1.2, max_surface_dist_mm=0.25,
-                             remesh_iterations=3, checked_iterations=None, feature_deg=60.0, point_weight=100.0,
-                             samples_per_node=1.0, poisson_iters=2, poisson_full_depth=3, threads=1, timings=None):
+def surface_from_point_cloud(points, normals, poisson_depth=POISSON_DEPTH, edge_length_mm=EDGE_LENGTH_MM,
+                             max_surface_dist_mm=MAX_SURFACE_DIST_MM, remesh_iterations=REMESH_ITERATIONS,
+                             checked_iterations=None, feature_deg=FEATURE_DEG, point_weight=POINT_WEIGHT_FINE,
+                             samples_per_node=SAMPLES_PER_NODE, poisson_iters=POISSON_ITERS,
+                             poisson_full_depth=POISSON_FULL_DEPTH, threads=1, timings=None):
     """Closed, manifold, outward triangle surface on an oriented point cloud.
+
+    Screened Poisson (pymeshlab) connects the cloud; an isotropic remesh makes its
+    irregular triangles near-equilateral (Delaunay-like), which lets TetGen's quality
+    refinement succeed quickly. Why each default: docs/tuning.md, "CDT".
 
     Parameters
     ----------
     points, normals : (N, 3)
         Oriented cloud from :func:`contour_point_cloud` (mm, unit outward normals).
     poisson_depth : int
-        Screened-Poisson octree depth; the finest cell is ~1.1 * bbox / 2**depth, i.e.
-        ~0.85 mm for a 100 mm lumbar vertebra at 7. On the six real 1 mm masks
-        (L1-L5, T12; benchmarks/bench_cdt.py) depth 7 keeps the CDT boundary within
-        ~0.4-0.9 mm (symmetric Hausdorff) of the marching-cubes surface, like depth 9
-        (0.58-0.90 mm), while Poisson takes ~1-2 s instead of ~7-8 s. Depth 8 is not
-        worth it on finer grids either: on the 0.5 mm L3 mask it took 5 s (depth 7:
-        1.1-1.5 s) and output 227k triangles instead of 56k, so the remesh took 6-8 s
-        instead of ~1 s, for a surface that is remeshed to 1 mm edges anyway.
+        Screened-Poisson octree depth; the finest cell is ~1.1 * bbox / 2**depth.
     edge_length_mm : float
-        Target edge length of the isotropic remesh. The remesh turns the Poisson output's
-        irregular triangles into near-equilateral ones (a Delaunay-like surface),
-        which is what lets TetGen's quality refinement succeed quickly. 1.2 mm gives
-        22-26k faces and 75-93k tets on L1-L5 (1 mm: 31-40k faces, 112-147k tets,
-        TetGen ~0.7 s slower) for the same worst boundary error (Hausdorff to the
-        marching-cubes surface, set by the Poisson depth) and ~0.01 mm more mean
-        error; 0.75 mm doubles the faces and tets of 1 mm for 0.05 mm less error.
+        Target edge length of the isotropic remesh.
     max_surface_dist_mm : float
-        The remesh may not move the surface further than this from the Poisson
-        surface (MeshLab's check; without it thin processes shrink by ~1 mm).
+        Farthest the remesh may move the surface from the Poisson one (MeshLab's check).
     remesh_iterations : int
-        Isotropic remeshing iterations. 3 (was 10) on the depth-7 Poisson surface: the
-        same boundary error and TetGen tet quality at about a third of the remesh
-        time; 1-2 leave worse triangles, which TetGen then spends longer refining
-        (on 0.5 mm L3: 150k tets instead of 133k).
+        Isotropic remeshing iterations.
     checked_iterations : int or None
-        How many of those iterations check ``max_surface_dist_mm`` (the rest run as a
-        second remesh without the check); None = all. The check is ~60% of the remesh
-        time, but checking only the first iteration (~0.2-0.3 s faster) let the 1.2 mm
-        remesh cut thin tips on the 0.5 mm masks (Hausdorff to the marching-cubes
-        surface 1.15-1.20 mm on L2/L4 instead of 0.62-0.69; 2 of 3: up to 1.20 mm);
-        with no check at all the 1 mm remesh left the 0.5 mm L3 boundary 1.35 mm off.
+        How many of those check ``max_surface_dist_mm`` (the rest run as a second
+        remesh without the check); None = all (fewer cut thin tips).
     feature_deg : float
-        Crease angle the remesh preserves. The Poisson surface has no true creases;
-        MeshLab's default 30 deg froze a few slivers (min angle 0.5 deg), 60 deg
-        gives a minimum triangle angle of ~26 deg.
+        Crease angle the remesh preserves (MeshLab's default 30 deg froze slivers).
     point_weight : float
         Screened-Poisson interpolation weight (higher pulls the surface onto the
-        points). MeshLab's default 4 and ``samples_per_node`` 1.5 round off thin
-        process tips; 10 and 1.0 halved the worst cloud-to-surface distance on L3.
-        At depth 7 on 0.5 mm masks 10 still lost thin processes (boundary 4.3 mm
-        from the marching-cubes surface on L2, 2.2 mm on the tests' L3 mask);
-        100 gave 0.5-0.9 mm there (see :func:`build_cdt` for the grid-dependent
-        default).
-    samples_per_node : float
-        Minimum samples per octree node (lower lets the octree refine on sparse
-        thin features).
-    poisson_iters : int
-        Gauss-Seidel relaxations per octree level of the Poisson solver. 4 instead of
-        MeshLab's 8 saved ~0.3-0.5 s at depth 7 on the six 1 mm masks with the same
-        boundary error (within 0.04 mm; worst level L2 0.88 mm vs 0.84 mm); 2 (with
-        ``poisson_full_depth`` 3) another ~0.2-0.3 s at the same error.
-    poisson_full_depth : int
-        Depth up to which the octree is complete (MeshLab's default 5 = 32**3 nodes
-        mostly far from the surface); 3 lets the adaptive octree start earlier.
+        points; :func:`build_cdt` picks it by grid).
+    samples_per_node, poisson_iters, poisson_full_depth
+        Minimum samples per octree node, Gauss-Seidel relaxations per level, depth up
+        to which the octree is complete (lower values refine thin features earlier).
     threads : int
-        OpenMP threads for Poisson. One is the default because two threads on a
-        shared 2-core machine spun for 4-40 s instead of a steady ~6 s (depth 9), and
-        at depth 7 used 14-23 s of CPU instead of 2 s.
+        OpenMP threads for Poisson; one, because two spun on a shared 2-core machine.
     timings : dict or None
         If given, filled with ``seconds_poisson`` and ``seconds_remesh``.
 
@@ -300,57 +283,45 @@ def _repair_self_intersections(ms, max_rounds=5):
 
 
 # ------------------------------------------------------------------ 6. pipeline
-def auto_poisson_depth(points, cell_mm, scale=1.1):
+def auto_poisson_depth(points, cell_mm, scale=POISSON_OCTREE_SCALE):
     """Smallest screened-Poisson depth whose finest cell is no larger than ``cell_mm``.
 
     MeshLab's octree spans ``scale`` times the cloud's largest extent, so the finest
     cell is ``scale * extent / 2**depth``. :func:`build_cdt` passes the remesh's
-    target edge length: a finer Poisson surface is remeshed away anyway. For 1 mm
-    this gives 7 for every level measured (L1-L5, T12: extents 84-101 mm, cells
-    0.72-0.87 mm).
+    target edge length: a finer Poisson surface is remeshed away anyway.
     """
     extent = float(np.ptp(np.asarray(points, dtype=np.float64), axis=0).max())
-    return int(max(4, np.ceil(np.log2(scale * extent / float(cell_mm)) - 1e-9)))
+    return int(max(MIN_POISSON_DEPTH, np.ceil(np.log2(scale * extent / float(cell_mm)) - 1e-9)))
 
 
-def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=0.5, poisson_depth=None,
-              point_weight=None, samples_per_node=1.0, poisson_iters=2, poisson_full_depth=3, edge_length_mm=1.2,
-              max_surface_dist_mm=0.25, remesh_iterations=None, checked_iterations=None, feature_deg=60.0, threads=1,
-              quality=1.5, min_dihedral=15.0, opt_max_dihedral=150.0, max_volume=None,
-              preserve_boundary=False, engine="tetgen", tetwild_edge_length_mm=None, tetwild_epsilon=1e-3) -> dict:
+def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm=POINT_SPACING_MM,
+              poisson_depth=None, point_weight=None, samples_per_node=SAMPLES_PER_NODE, poisson_iters=POISSON_ITERS,
+              poisson_full_depth=POISSON_FULL_DEPTH, edge_length_mm=EDGE_LENGTH_MM,
+              max_surface_dist_mm=MAX_SURFACE_DIST_MM, remesh_iterations=None, checked_iterations=None,
+              feature_deg=FEATURE_DEG, threads=1, quality=QUALITY, min_dihedral=MIN_DIHEDRAL_DEG,
+              opt_max_dihedral=OPT_MAX_DIHEDRAL_DEG, max_volume=None, preserve_boundary=False, engine="tetgen",
+              tetwild_edge_length_mm=None, tetwild_epsilon=TETWILD_EPSILON) -> dict:
     """Mask -> contour cloud -> surface -> constrained Delaunay tets, with timings.
 
-    Parameters are those of :func:`contour_point_cloud`,
-    :func:`surface_from_point_cloud` and :func:`~vertebraflow.meshing.tetmesh.tetrahedralize`, except that
-    ``poisson_depth=None`` picks :func:`auto_poisson_depth` for the remesh's target
-    edge ``edge_length_mm``, not the voxel (7 for a lumbar vertebra at 1 mm edges, on
-    a 1 mm or a 0.5 mm grid: the voxel-based depth 8 at 0.5 mm made the CDT take
-    ~14 s instead of ~4-5 s for the same tet count and quality), and
-    ``remesh_iterations=None`` is 3 when the depth is at most that automatic depth and
-    10 (the previous default) for a finer Poisson surface: its many more, smaller
-    triangles need the longer remesh -- depth 9 with 3 iterations left T12's boundary
-    1.52 mm from the marching-cubes surface; and ``point_weight=None`` is 10 on grids
-    coarser than 0.75 mm and 100 on finer ones. The 1 mm cloud is a one-voxel
-    staircase: 100 made Poisson follow its steps into creases that left TetGen
-    0.1-0.5 deg slivers on L3/L5 (10: every tet above 3.3 deg, Hausdorff 0.46-0.86
-    mm); the 0.5 mm cloud is accurate enough to be followed, and 10 there smoothed
-    thin processes away (L2 4.3 mm off). The defaults are the ones measured on L1-L5
-    at 1 and 0.5 mm (benchmarks/bench_cdt.py) to give < 1 mm Hausdorff to the
-    marching-cubes surface, 21-26k PLC faces, 74-93k tets, no inverted tet, a
-    1st-percentile dihedral of ~21 deg (per-tet minimum ~14.5 deg) and ~4-5 s on
-    a shared 2-core machine.
+    Parameters are those of :func:`contour_point_cloud`, :func:`surface_from_point_cloud`
+    and :func:`~vertebraflow.meshing.tetmesh.tetrahedralize`, except (docs/tuning.md, "CDT"):
 
-    ``engine`` ``'tetgen'`` (default) uses :func:`~vertebraflow.meshing.tetmesh.tetrahedralize` and, if TetGen fails
-    on the surface, :func:`tetrahedralize_tetwild` instead (``stats['engine']`` says
-    which ran, ``stats['tetgen_error']`` why); ``'tetwild'`` uses fTetWild directly, with
-    ``tetwild_edge_length_mm`` as its target edge (None: fTetWild's default) and
-    ``tetwild_epsilon`` as its envelope.
+    - ``poisson_depth=None``: :func:`auto_poisson_depth` for the remesh's target edge,
+      not the voxel (a finer surface is remeshed away anyway);
+    - ``remesh_iterations=None``: :data:`REMESH_ITERATIONS` up to that automatic depth,
+      :data:`REMESH_ITERATIONS_FINE` on a finer Poisson surface (smaller triangles);
+    - ``point_weight=None``: :data:`POINT_WEIGHT_COARSE` on grids coarser than
+      :data:`POINT_WEIGHT_SWITCH_MM`, else :data:`POINT_WEIGHT_FINE`: Poisson must not
+      follow a 1 mm cloud's staircase into creases, but must follow a 0.5 mm cloud.
+
+    ``engine='tetgen'`` (default) falls back to fTetWild where TetGen fails
+    (``stats['engine']`` says which ran, ``stats['tetgen_error']`` why); ``'tetwild'`` uses
+    fTetWild directly (``tetwild_edge_length_mm`` its target edge, None: its default).
 
     Returns a dict with ``points``/``normals`` (cloud), ``plc_vertices``/``plc_faces``
-    (the remeshed surface given to TetGen), ``nodes``/``tets``,
-    ``surface_vertices``/``surface_faces`` (the tet mesh's boundary, written as
-    ``cdt_surface.ply``) and ``stats`` (counts, seconds per step, dihedral angles,
-    inverted count, volumes).
+    (the remeshed surface given to TetGen), ``nodes``/``tets``, ``surface_vertices``/
+    ``surface_faces`` (the tet mesh's boundary, ``cdt_surface.ply``) and ``stats`` (counts,
+    seconds per step, dihedral angles, inverted count, volumes).
     """
     t0 = time.perf_counter()
     points, normals = contour_point_cloud(mask_image, normal_sigma_mm=normal_sigma_mm, subdivide=subdivide,
@@ -358,11 +329,11 @@ def build_cdt(mask_image, normal_sigma_mm=None, subdivide=None, point_spacing_mm
     t1 = time.perf_counter()
     auto_depth = auto_poisson_depth(points, edge_length_mm)
     if point_weight is None:
-        point_weight = 10.0 if max(mask_image.GetSpacing()) > 0.75 else 100.0
+        point_weight = POINT_WEIGHT_COARSE if max(mask_image.GetSpacing()) > POINT_WEIGHT_SWITCH_MM else POINT_WEIGHT_FINE
     if poisson_depth is None:
         poisson_depth = auto_depth
     if remesh_iterations is None:
-        remesh_iterations = 3 if poisson_depth <= auto_depth else 10
+        remesh_iterations = REMESH_ITERATIONS if poisson_depth <= auto_depth else REMESH_ITERATIONS_FINE
     sub_t = {}
     sv, sf = surface_from_point_cloud(points, normals, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm,
                                       max_surface_dist_mm=max_surface_dist_mm, point_weight=point_weight,

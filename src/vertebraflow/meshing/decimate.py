@@ -10,22 +10,14 @@ The result is checked (``mesh.topology``) and the decimation retried with safer
 settings if it is not a closed, manifold, consistently oriented surface of the input's
 genus and component count.
 
-Large inputs (at least twice ``max(4000, 4 x target faces)`` faces: the workflow's
-40-47k-face ``mc.ply``, the 0.5 mm ~150k-face surfaces) are first reduced to that many
-faces by fast-simplification (pyvista's wrapper of Sp4cerat's
-Fast-Quadric-Mesh-Simplification: a quadric collapse that is fast but gives no topology
-guarantee), the intermediate mesh is checked like the result (closed, manifold, genus,
-components, orientation), then MeshLab's topology-preserving collapse goes to the
-target. On the 150k-face L3 surface the whole call takes ~0.35-0.43 s of CPU (wall the
-same on a quiet machine) instead of ~2.5 s for MeshLab alone and ~1.2 s with the
-previous ``vtkDecimatePro`` first stage; Hausdorff max/mean 1.14/0.14 mm vs MeshLab
-alone's 1.38/0.15 mm. On the workflow's 40-47k-face meshes ~0.12-0.14 s of CPU (L2,
-through the retry below, ~0.33 s) instead of ~0.5-0.7 s, Hausdorff means within 0.03 mm
-of MeshLab alone's (benchmarks/bench_decimate.py). fast-simplification alone,
-straight to the target, is not used: it can miss the exact face count and leave
-non-manifold edges at a few hundred vertices (workflow L2). Its intermediate can be
-broken too (L2, genus 2: a pinched handle at 4000 and 8000 faces, fine at 10000+), so a
-failed first stage is retried at 4x the face count, then replaced by ``vtkDecimatePro``
+Large inputs (at least twice ``max(PRE_DECIMATION_FACES, 4 x target faces)`` faces) are
+first reduced to that many faces by fast-simplification (pyvista's wrapper of Sp4cerat's
+Fast-Quadric-Mesh-Simplification: fast, but no topology guarantee); the intermediate is
+checked like the result, then MeshLab's topology-preserving collapse goes to the target.
+That is several times faster than MeshLab alone at the same error (docs/tuning.md,
+"Decimation"; benchmarks/bench_decimate.py). fast-simplification straight to the target
+is not used: it can miss the exact face count and leave non-manifold edges. A broken
+first stage is retried at 4x the face count, then replaced by ``vtkDecimatePro``
 (topology-preserving, slower), then by the MeshLab-only settings.
 """
 from __future__ import annotations
@@ -87,7 +79,7 @@ _ATTEMPTS = (
     {"name": "fast-simplification + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True,
      "pre": "fast-simplification"},
     # fast-simplification can pinch a thin handle at one face count and not at a
-    # larger one (workflow L2, genus 2: broken at 4000 and 8000, fine at 10000+)
+    # larger one (docs/tuning.md)
     {"name": "fast-simplification x4 + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True,
      "pre": "fast-simplification", "pre_scale": 4},
     {"name": "vtk pre-decimation + quadric", "stages": 1, "qualitythr": 0.3, "planarquadric": True, "pre": "vtk"},

@@ -21,7 +21,7 @@ exactly for any origin, spacing and direction (including reflections) without re
 on VTK honouring an image direction matrix.  The windowed-sinc smoother uses uniform
 (umbrella) weights, so it is linear in the coordinates and commutes with the affine
 index -> physical map: smoothing in index space gives the same surface as smoothing in
-physical space, also for anisotropic voxels (checked: 1e-14 mm apart).
+physical space, also for anisotropic voxels (checked to round-off).
 """
 from __future__ import annotations
 
@@ -33,13 +33,9 @@ import numpy as np
 from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.geometry.image import index_to_physical, index_to_physical_matrix
 
-#: Windowed-sinc defaults chosen by measurement on the reference label map (L1..L5 and
-#: S1/T12 at 3 mm, L3 at 0.5 mm) and synthetic shapes.  Slicer's default (smoothing
-#: factor 0.5 = 20 iterations, pass band 0.01) looks the same but shrinks the 3 mm
-#: vertebrae by 3.2-4.1 % (L3 -4.1 %, close to the 5 % budget); pass band 0.02 gives
-#: -2.8..-3.5 % (L3 -3.5 %), vertices <= 0.58 voxel diagonals from a boundary-voxel
-#: centre, and no visible staircase; 0.05-0.1 leave visible voxel bumps at 3 mm.
-#: At 0.5 mm the volume error is < 0.1 % for all of these.
+#: Windowed-sinc iterations and pass band: Slicer's 20 iterations with twice its pass band,
+#: which shrinks 3 mm vertebrae less and leaves no visible staircase (docs/tuning.md,
+#: "Marching cubes").
 DEFAULT_SMOOTHING_ITERATIONS = 20
 DEFAULT_PASSBAND = 0.02
 #: 6-connected islands (and enclosed background cavities) smaller than this are dropped
@@ -115,12 +111,10 @@ def _padded_crop(mask_image, label=None):
     return padded, lo
 
 
-# Connected components on x-runs.  scipy.ndimage.label / sitk.ConnectedComponent scan and
-# write every voxel of the box: on the 14.5 M voxel benchmark box islands + cavities took
-# 0.5 s with scipy (one sitk labelling alone 0.06-0.12 s, as long as the contour itself).
-# That bone mask has 9e4 runs and 6e4 gaps between runs, so labelling those
-# (scipy.sparse.csgraph on overlap edges) takes ~0.05 s for both.  Written by hand
-# because no installed library labels a run-length image.
+# Connected components on x-runs: scipy.ndimage.label / sitk.ConnectedComponent scan and
+# write every voxel of the box, whereas a bone mask has few runs, so labelling the runs and
+# the gaps between them (scipy.sparse.csgraph on overlap edges) is ~10x faster
+# (docs/tuning.md).  Written by hand because no installed library labels a run-length image.
 
 def _runs(flat):
     """(start, end) flat indices (end exclusive) of the runs of ones of a 0/1 uint8 array.
@@ -346,8 +340,8 @@ def marching_cubes(
         sm.BoundarySmoothingOff()
         sm.FeatureEdgeSmoothingOff()
         # The contour of a binary mask is manifold (tested), so there is no non-manifold
-        # vertex for Slicer's NonManifoldSmoothingOn to act on; off, VTK takes a path
-        # 2.3x faster with the same vertices (1e-13 apart, tested).
+        # vertex for Slicer's NonManifoldSmoothingOn to act on; off, VTK takes a faster
+        # path with the same vertices (tested; docs/tuning.md).
         sm.NonManifoldSmoothingOff()
         sm.NormalizeCoordinatesOn()
         sm.Update()

@@ -12,23 +12,26 @@ import numpy as np
 from vertebraflow.geometry.tets import orient_tets
 from vertebraflow.meshing.errors import MeshingError
 
-# Why TetGen (not fTetWild/pytetwild): on the remeshed L3 surface (~30k faces) TetGen
-# ``pq1.2/15o/150`` takes ~1.5 s (quiet machine) with no tet under ~4 deg and the
-# per-tet-minimum dihedral's 1st percentile at ~16 deg (the default ``pq1.5/15o/150``
-# is as fast; ``/10`` saved ~10% of the tets but left slivers that a personalisation
-# inverted: 1 tet of L1 for paper_subject2), and it keeps the surface as a
-# PLC, so tet volume equals the surface's enclosed volume to round-off (checked in
-# the tests). fTetWild (pytetwild, ``cdt.engine: tetwild``) took 33-52 s of CPU on
-# L1-L5, moves the boundary within its envelope (~0.1 mm) and is not repeatable
-# (benchmarks/bench_tetwild.py), so it is the fallback, not the default. TetGen's known weakness -- ``pq1.2`` on a raw
-# marching-cubes surface failed after ~3 min ("Internal TetGen error within
-# split_subface"), ``pQ`` alone leaves ~0 deg slivers -- does not arise because its
-# input here is the isotropically remeshed Poisson surface.
+# Why TetGen, with fTetWild only as the fallback: TetGen is fast, leaves no sliver under
+# ~4 deg with the switches below, keeps the surface as a PLC (tet volume = enclosed volume
+# to round-off) and is repeatable; fTetWild is ~30x slower, moves the boundary within its
+# envelope and is not repeatable. TetGen's weakness (raw marching-cubes surfaces) does not
+# arise: its input is the remeshed Poisson surface. Measurements: docs/tuning.md, "TetGen".
+
+#: TetGen radius-edge bound (``q``) and minimum dihedral target (deg, the second value of ``q``).
+QUALITY = 1.5
+MIN_DIHEDRAL_DEG = 15.0
+#: Largest dihedral angle (deg) TetGen's optimiser accepts (``o/``): removes the near-180 deg slivers.
+OPT_MAX_DIHEDRAL_DEG = 150.0
+#: fTetWild's envelope as a fraction of the bounding-box diagonal (~0.1 mm for a vertebra), and
+#: its stop energy.
+TETWILD_EPSILON = 1e-3
+TETWILD_STOP_ENERGY = 10.0
 
 
 # ------------------------------------------------------------------ tetrahedra
-def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=15.0, opt_max_dihedral=150.0,
-                   max_volume=None, preserve_boundary=False):
+def tetrahedralize(vertices, faces, quality=QUALITY, min_dihedral=MIN_DIHEDRAL_DEG,
+                   opt_max_dihedral=OPT_MAX_DIHEDRAL_DEG, max_volume=None, preserve_boundary=False):
     """TetGen constrained quality Delaunay tetrahedralization of a closed surface.
 
     Parameters
@@ -38,16 +41,12 @@ def tetrahedralize(vertices, faces, quality=1.5, min_dihedral=15.0, opt_max_dihe
         (remeshed): TetGen's refinement fails on raw marching-cubes slivers.
     quality : float or None
         Radius-edge ratio bound (``q``). None disables refinement (``p`` only: fast,
-        but slivers with ~0 deg dihedral angles). 1.5 (with ``min_dihedral`` 10) on
-        the real 1 mm masks: ~25% fewer tets and less TetGen time than ``q1.2/15``,
-        1st-percentile per-tet minimum dihedral ~13.5-14 deg instead of ~16
-        (``q2`` without a dihedral bound: half the tets but ~10.4 deg).
+        but slivers with ~0 deg dihedral angles).
     min_dihedral : float
         Minimum dihedral target (degrees, the second value of ``q``).
     opt_max_dihedral : float or None
-        Largest dihedral angle TetGen's optimiser accepts (``o/``). Slivers have a
-        near-180 deg angle too; on L3 the default 177 left 82 tets under 5 deg
-        (min 1.7), 150 leaves ~9 (min ~4 deg) at no extra cost.
+        Largest dihedral angle TetGen's optimiser accepts (``o/``); slivers have a
+        near-180 deg angle too (TetGen's default 177 leaves many).
     max_volume : float or None
         Optional maximum tet volume in mm^3 (``a``).
     preserve_boundary : bool
@@ -90,21 +89,19 @@ class TetWildError(MeshingError):
     """fTetWild failed or returned no usable tetrahedra."""
 
 
-def tetrahedralize_tetwild(vertices, faces, edge_length_mm=None, epsilon=1e-3, stop_energy=10.0, threads=1):
+def tetrahedralize_tetwild(vertices, faces, edge_length_mm=None, epsilon=TETWILD_EPSILON,
+                           stop_energy=TETWILD_STOP_ENERGY, threads=1):
     """fTetWild (pytetwild) tetrahedralization of a surface: robust to self-intersections
     and holes, the fallback when TetGen fails.
 
     fTetWild works in an envelope of ``epsilon`` times the bounding-box diagonal around
-    the input (1e-3: ~0.1 mm for a vertebra), so the boundary is not the input's
-    triangles. ``edge_length_mm`` None is fTetWild's own default target edge (1/20 of
-    the bounding-box diagonal, ~6 mm for a lumbar vertebra; it refines near the
-    surface): at 1.2 mm, TetGen's surface edge, one vertebra had not finished after
-    4 minutes. What pytetwild does that the workflow cannot accept is undone here: its
-    tets are negatively oriented (re-oriented by :func:`orient_tets`), and it writes
-    ``__tracked_surface.stl`` into the working directory (run in a temporary folder).
-    ``threads=1`` is pytetwild's only lever on run-to-run variation; it is not enough
-    (the tet count still changed by up to 12% between runs: README, "Meshing
-    engines"), so this engine is not bitwise repeatable.
+    the input, so the boundary is not the input's triangles. ``edge_length_mm`` None is
+    fTetWild's own default target edge (1/20 of the bounding-box diagonal, refined near
+    the surface; TetGen's 1.2 mm is far too slow: docs/tuning.md). What pytetwild does
+    that the workflow cannot accept is undone here: its tets are negatively oriented
+    (re-oriented by :func:`orient_tets`), and it writes ``__tracked_surface.stl`` into the
+    working directory (run in a temporary folder). Even with ``threads=1`` this engine is
+    not bitwise repeatable (README, "Meshing engines").
     """
     import os
     import tempfile
@@ -137,8 +134,8 @@ def tetrahedralize_tetwild(vertices, faces, edge_length_mm=None, epsilon=1e-3, s
 ENGINES = ("tetgen", "tetwild")
 
 
-def tetrahedralize_surface(vertices, faces, engine="tetgen", tetwild_edge_length_mm=None, tetwild_epsilon=1e-3,
-                           threads=1, **tetgen_options):
+def tetrahedralize_surface(vertices, faces, engine="tetgen", tetwild_edge_length_mm=None,
+                           tetwild_epsilon=TETWILD_EPSILON, threads=1, **tetgen_options):
     """Fill a closed surface with the chosen engine -> ``(nodes, tets, engine_used, tetgen_error)``.
 
     ``engine='tetgen'``: :func:`tetrahedralize` (``tetgen_options`` are its keywords);

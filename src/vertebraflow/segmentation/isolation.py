@@ -33,10 +33,9 @@ CLOSING_MM = 4.0
 LABEL_CLOSING_MM = 2.0
 #: Label mode: a voxel near dense cortex must reach this fraction of the local edge's contrast
 #: (soft tissue -> brightest bone within LOCAL_MAX_RADIUS_MM).  Why: the scan blurs a dense
-#: cortex (pedicles: 500+ HU) over a voxel or more, so one global cut (~150 HU) puts its
-#: edge 1.5-3 mm outside; 0.5 (the half maximum of a blurred step) erodes thin walls, whose
-#: blurred peak is far below their density.  0.3 on the bundled CT: volumes within 3 % of
-#: the reference label's (3-12 % above with the global cut alone), Dice 0.90-0.92.
+#: cortex over a voxel or more, so one global cut puts its edge outside; 0.5 (the half
+#: maximum of a blurred step) erodes thin walls, whose blurred peak is far below their
+#: density (docs/tuning.md, "Segmentation").
 LOCAL_EDGE_FRACTION = 0.3
 LOCAL_MAX_RADIUS_MM = 3.0
 #: Box mode, ribs: contacts thinner than twice this (mm) are cut; regrowth limit beyond it.

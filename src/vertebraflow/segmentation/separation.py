@@ -19,9 +19,7 @@ No label says where one vertebra ends, so the anatomy is read from the image:
    single brightest path and hands a whole arch to a neighbour through one bright
    joint, the walker weighs all paths: a pedicle is a wide path back to the body.
 
-Measured on the bundled lumbar CT (boxes = reference label's box + 8 mm, 1 mm grid):
-Dice against the label 0.85-0.91, 0.2-1.8 % of the mask inside a neighbour's label
-(tests/test_separation.py).
+Accuracy on the bundled lumbar CT: docs/tuning.md, "Segmentation".
 """
 from __future__ import annotations
 

@@ -16,15 +16,16 @@ from .region import mask_image, region_text
 AIR_HU = -200.0
 #: A binary Otsu threshold below this means the region holds no bone (air or soft tissue only).
 MIN_BONE_HU = 100.0
+#: Voxels per chunk of :func:`integer_histogram` (256k: stays in cache, see docs/tuning.md).
+HISTOGRAM_CHUNK = 1 << 18
 
 
 def otsu_thresholds_from_histogram(counts, centers, n_thresholds):
     """Exact multilevel Otsu thresholds of a histogram.
 
-    Maximises the between-class variance over all ways of cutting the (sorted)
-    bins into ``n_thresholds + 1`` contiguous non-empty classes, i.e. the same
-    optimum as an exhaustive search, but by dynamic programming so that a full
-    12-bit CT histogram (one bin per HU) takes milliseconds.
+    Maximises the between-class variance over all cuts of the sorted bins into
+    ``n_thresholds + 1`` contiguous non-empty classes (the exhaustive search's optimum),
+    by dynamic programming, so a full 12-bit CT histogram takes milliseconds.
 
     Parameters
     ----------
@@ -44,15 +45,11 @@ def otsu_thresholds_from_histogram(counts, centers, n_thresholds):
 
     Notes
     -----
-    With prefix sums ``W`` (counts) and ``S`` (counts x centred value), the
-    between-class variance is ``sum_c S_c**2 / W_c`` up to constants, which is
-    additive over classes, so ``F_m(j) = max_i F_{m-1}(i) + C(i, j)`` (best split of
-    the first j bins into m classes) is an exact recursion.  Otsu's class cost
-    satisfies the quadrangle (Monge) inequality (Luessi et al., IEEE TIP 2009), so
-    the optimal split point is monotone in ``j``; each layer is evaluated by the
-    divide-and-conquer optimisation, breadth-first so every recursion level is one
-    vectorised numpy pass.  Cost O(k n log n) instead of O(k n**2).  Empty bins are
-    dropped first: they cannot change the criterion, only create ties.
+    With prefix sums ``W`` (counts) and ``S`` (counts x centred value) the criterion
+    ``sum_c S_c**2 / W_c`` is additive over classes, so ``F_m(j) = max_i F_{m-1}(i) + C(i, j)``
+    is exact. The class cost is Monge (Luessi et al., IEEE TIP 2009), so the optimal
+    split is monotone in ``j``: divide and conquer per layer, breadth-first (one numpy
+    pass per level), O(k n log n). Empty bins are dropped first (they only create ties).
     """
     k = int(n_thresholds)
     if k < 1:
@@ -131,12 +128,11 @@ def _dc_layer(F, P, S, j_lo, j_hi, i_min):
     return G, opt
 
 
-def integer_histogram(values, chunk=1 << 18):
+def integer_histogram(values, chunk=HISTOGRAM_CHUNK):
     """Counts and HU values with one bin per integer between min and max.
 
     Counted in chunks: ``np.bincount`` needs an intp copy of its input, and a
-    whole-volume 8-byte temporary (200 MB for 512x512x95) costs more in page faults
-    than the counting itself; 256k-voxel chunks stay in cache (~65 ms per 25 M voxels).
+    whole-volume 8-byte temporary costs more in page faults than the counting itself.
     """
     a = np.asarray(values).ravel()
     if a.size == 0:
@@ -158,8 +154,7 @@ def integer_histogram(values, chunk=1 << 18):
 def multilevel_otsu_thresholds(values, n_thresholds, bins=None):
     """Exact multilevel Otsu thresholds of a set of CT values.
 
-    Why the full histogram: CT values are integers in HU, so one bin per HU is the
-    data's own resolution; coarser bins would move thresholds by up to a bin width.
+    One bin per HU by default: the data's own resolution (coarser bins move thresholds).
 
     Parameters
     ----------
@@ -202,7 +197,7 @@ def threshold_masks(roi_image, n_levels=5, bone_classes=3, *, threshold_image=No
 
     Why on the region: on a whole CT the histogram is dominated by air and soft
     tissue and Otsu separates those; around one vertebra the binary threshold falls
-    between soft tissue and bone (~130-170 HU on the lumbar example).
+    between soft tissue and bone (docs/tuning.md, "Segmentation").
 
     Parameters
     ----------
@@ -213,19 +208,17 @@ def threshold_masks(roi_image, n_levels=5, bone_classes=3, *, threshold_image=No
         Number of multilevel Otsu thresholds (the paper's 5 levels: 6 classes).
     bone_classes : int
         How many of the brightest classes count as bone; the multilevel mask is
-        ``HU > thresholds[n_levels - bone_classes]``.  With 5 levels around a lumbar
-        vertebra the classes are roughly fat | fat/muscle | muscle/cancellous |
-        cancellous/cortical | cortical | dense cortical, so 3 is the bone mask
-        (top 1-2 keep only the cortical shell).
+        ``HU > thresholds[n_levels - bone_classes]`` (3 of 6 classes is the bone around
+        a lumbar vertebra: docs/tuning.md).
     threshold_image : SimpleITK.Image, optional
         Image whose voxels give the thresholds, default ``roi_image``.  Pass the
         native-resolution crop when ``roi_image`` is a resampled copy: linear
         interpolation manufactures intermediate HU values that drag the Otsu
-        thresholds down (L3: 149 HU native vs 113 HU from the 1 mm resampling).
+        thresholds down (docs/tuning.md).
     air_hu : float or None
-        Voxels below this (lung base, bowel gas, outside the body) are left out of
-        the histograms, so that an ROI that happens to contain air (L1 next to the
-        lung) gets the same soft-tissue/bone split as the others; None keeps all.
+        Voxels below this (:data:`AIR_HU`) are left out of the histograms; None keeps all.
+    min_bone_hu : float or None
+        A binary threshold below this (:data:`MIN_BONE_HU`) is refused; None accepts any.
 
     Returns
     -------
