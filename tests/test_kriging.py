@@ -225,7 +225,7 @@ def test_final_file_named_when_final_is_bad(tmp_path):
 
 
 def test_markups_point_is_named(tmp_path):
-    from vertebraflow.io.control_points import write_markups_json
+    from vertebraflow.io.markups import write_markups_json
 
     initial, final = read_point_pairs(PAPER[0])
     final = dict(final)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from vertebraflow.io.control_points import (
-    EXTENDED, LANDMARKS, MARKUPS_SCHEMA, MAX_FILE_BYTES, MAX_JSON_DEPTH, PAPER_NAMES, ControlPointError,
-    LandmarkFileError, Landmarks, read_point_pairs, read_points, write_csv, write_markups_json,
+    EXTENDED, LANDMARKS, MAX_FILE_BYTES, PAPER_NAMES, ControlPointError,
+    LandmarkFileError, Landmarks, read_point_pairs, read_points, write_csv,
 )
+from vertebraflow.io.markups import MARKUPS_SCHEMA, MAX_JSON_DEPTH, write_markups_json
 
 from conftest import DATA
 

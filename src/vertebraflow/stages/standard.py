@@ -218,7 +218,8 @@ def tables(levels, inputs, mesh_comparison, segmentation):
 
 def landmarks(mask_path, mesh_path, csv_path, mrk_path, override=None, level=None):
     """The initial control points on the standard model (the six and the extended set): detected, or the user's file."""
-    from vertebraflow.io.control_points import read_points, write_csv, write_markups_json
+    from vertebraflow.io.control_points import read_points, write_csv
+    from vertebraflow.io.markups import write_markups_json
     from vertebraflow.personalisation.control_points import detect_control_points
 
     if override is not None:
