@@ -348,8 +348,8 @@ def _decode(job):
 def _decoded_slices(files, workers):
     """Yield each file's stored pixels in order, decoded by ``workers`` processes if worth it.
 
-    Only compressed series go to the pool: JPEG 2000 costs ~30 ms per 512x512 slice and
-    Pillow's decoder holds the GIL, whereas an uncompressed slice is a copy.
+    Only compressed series go to the pool: JPEG 2000 decoding is slow (docs/tuning.md)
+    and Pillow's decoder holds the GIL, whereas an uncompressed slice is a copy.
     """
     paths = [(path, checks.declared_pixel_bytes(path, ds) + HEADER_MAX_BYTES) for path, ds in files]
     compressed = any(UID(str(ds.file_meta.get("TransferSyntaxUID", ""))).is_compressed for _, ds in files)
@@ -366,8 +366,8 @@ def _decoded_slices(files, workers):
 def _read_pixels(files, rows, cols, slopes, intercepts, workers=1):
     """Decode every slice and apply its own rescale; int16 when exact, else float32.
 
-    Why preallocated int16: a whole-spine series (512x512x600) is 300 MB as int16;
-    decoding into an int32 buffer and converting at the end held 900 MB at once.
+    Why preallocated int16: decoding into an int32 buffer and converting at the end
+    held three times the int16 volume at once (docs/tuning.md, "Ingest").
     Each slice is rescaled exactly (int64, one slice at a time) and stored as int16
     while every value fits; the first slice that does not fit turns the buffer into
     float32 once (what an integral rescale beyond int16 gave before).

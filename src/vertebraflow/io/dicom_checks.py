@@ -34,13 +34,12 @@ POSITION_LIMIT_MM = 1e5            # 100 m from the scanner's origin
 HU_LIMIT = 1e6                     # |HU| of the stored range (CT: -1024 .. ~30000 with extended scale)
 UNIT_ATOL = 1e-3                   # direction cosines: |r| = |c| = 1 and r.c = 0 within this
 
-# Ingest memory: peak RSS ~ 240 MiB + 3.2 x the HU volume (benchmarks/bench_slices.py:
-# 273 / 718 / 1196 MiB for 25 / 150 / 300 MB volumes: the volume, SimpleITK's copy and
-# the NIfTI written and read back). Margins on both.
+# Ingest memory: a base plus ~3.2 x the HU volume (the volume, SimpleITK's copy and the
+# NIfTI written and read back), with margins on both (docs/tuning.md, "Ingest").
 INGEST_BASE_MB, INGEST_PER_VOLUME_MB = 300.0, 3.3
 INGEST_MIN_MEMORY_MB = 2000
-# Lossless JPEG 2000 / JPEG-LS CT slices are ~3x smaller than their pixels (3.3x for the
-# bundled thoracic series): the decoded volume of a series is taken as up to 3.5 x its files.
+# Lossless JPEG 2000 / JPEG-LS CT slices are ~3x smaller than their pixels (docs/tuning.md):
+# the decoded volume of a series is taken as up to 3.5 x its files.
 MAX_COMPRESSION = 3.5
 DEFAULT_MAX_SLICE_MB = 64.0        # one file's decoded pixels (a 4096 x 4096 16-bit slice is 33.6 MB)
 

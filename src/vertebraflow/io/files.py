@@ -202,9 +202,9 @@ def read_ply(path):
 def write_vtu(path, nodes, tets, cell_data=None):
     """Write a tetrahedral mesh as VTK XML unstructured grid (ParaView, 3D Slicer, meshio).
 
-    VTK's own writer, appended raw binary, zlib level 1: ~7x faster than meshio's
-    base64 zlib-6 and smaller (measured 0.08 s / 2.4 MB vs 0.54 s / 3.1 MB on a
-    136k-tet vertebra), which matters when a cohort writes one per vertebra.
+    VTK's own writer, appended raw binary, zlib level 1: several times faster than
+    meshio's base64 zlib-6 and smaller (docs/tuning.md), which matters when a cohort
+    writes one per vertebra.
     """
     from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
     from vtkmodules.vtkCommonCore import vtkPoints

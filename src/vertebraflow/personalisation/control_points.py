@@ -150,7 +150,7 @@ def _endplate_centres(tri_u, body_u):
     """Superior and inferior end plate centres: outermost crossings of the body axis (frame mm).
 
     (Centring on each end plate's surface patch instead made the six points of adjacent
-    levels less alike: kriging L1 onto L2 0.14 mm worse.)
+    levels less alike: docs/tuning.md.)
     """
     bc = body_u.mean(axis=0)
     reach = float(np.ptp(body_u[:, 2])) + 10.0

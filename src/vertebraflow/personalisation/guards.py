@@ -26,14 +26,13 @@ from vertebraflow.io.control_points import LANDMARKS, ControlPointError
 from .fits import fit_affine, principal_stretches, similarity_transform
 
 #: One of the six subject points farther than this (mm) from the standard's, the similarity
-#: fitted on the other five, is refused (L1-L5 of the bundled CT: at most 9.3 mm; the
-#: paper's subject 2 on our L1: 16.5 mm).
+#: fitted on the other five, is refused (values met: docs/tuning.md, "Personalisation").
 FAR_POINT_MM = 25.0
 #: ... and so are six points whose RMS distance (mm) after their similarity exceeds this
-#: (bundled levels 1.5-3.7 mm, paper subjects 3.1 and 6.4 mm, a mirror image 14-16 mm).
+#: (a mirror image is far above it).
 FAR_RMS_MM = 10.0
 #: An extended point farther than this (mm) under the six points' similarity is refused
-#: (the transverse process tips of L1 and L5 differ by up to 25 mm).
+#: (real level-to-level differences of process tips stay well below it).
 FAR_EXTENDED_MM = 40.0
 #: Accepted scale of the similarity from the subject's points onto the standard model's.
 SCALE_RANGE = (0.5, 2.0)

@@ -15,8 +15,8 @@ import numpy as np
 from vertebraflow.geometry import components
 
 #: The disc's region: where both bone hits face the disc within this angle (deg) of its axis
-#: (an end plate, not the body's wall; 45 cut the L3/L4 region in two along the 3 mm
-#: step a nearly axial end plate makes where it crosses a slice of the bundled CT) ...
+#: (an end plate, not the body's wall; smaller angles cut a region in two at the step a
+#: nearly axial end plate makes between 3 mm slices: docs/tuning.md) ...
 FACING_DEG = 60.0
 #: ... lie no farther than this (mm) from the mid-plane ...
 MAX_HALF_HEIGHT_MM = 15.0
@@ -24,8 +24,8 @@ MAX_HALF_HEIGHT_MM = 15.0
 #: is, the far side of a wedge-shaped disc of 20 deg at 20 mm is ~3.5 mm) ...
 MAX_RISE_MM = 5.0
 #: ... and change by less than this (mm) from one 0.5 mm column to the next (a step from
-#: one bone surface to another, e.g. from the body's rim to a pedicle; a 3 mm slice's
-#: step on a smoothed end plate is ~1.5 mm).
+#: one bone surface to another, e.g. from the body's rim to a pedicle, not a slice's step
+#: on a smoothed end plate: docs/tuning.md).
 MAX_JUMP_MM = 2.5
 #: Grid step (mm) of the columns that find the disc's outline, and of a first, coarse
 #: pass that finds the end plates' box (half the rays of the fine grid everywhere).

@@ -174,7 +174,7 @@ def write_multiblock(path_vtm, meshes_by_level):
         writer.SetInputData(mb)
         writer.SetDataModeToBinary()
         writer.SetCompressorTypeToZLib()
-        writer.SetCompressionLevel(1)  # ~3x faster than the default, barely larger (as in io.write_vtu)
+        writer.SetCompressionLevel(1)  # faster than the default, barely larger (docs/tuning.md)
         if writer.Write() != 1 or not tmp_vtm.is_file():
             raise OSError(f"vtkXMLMultiBlockDataWriter failed to write {path_vtm}")
         back = read_multiblock(tmp_vtm)

@@ -53,7 +53,7 @@ def _window(width, height):
     win = Window()
     win.SetOffScreenRendering(1)
     win.SetSize(int(width), int(height))
-    win.SetMultiSamples(0)  # FXAA per renderer instead: 8x MSAA tripled the time on Mesa's llvmpipe
+    win.SetMultiSamples(0)  # FXAA per renderer instead: MSAA is slow on Mesa's llvmpipe (docs/tuning.md)
     return win
 
 
