@@ -24,7 +24,7 @@ import numpy as np
 from vertebraflow.geometry.mesh import compact, is_closed_manifold, meshset, orient_outward, signed_volume
 from vertebraflow.meshing.tetmesh import (MIN_DIHEDRAL_DEG, OPT_MAX_DIHEDRAL_DEG, QUALITY, TETWILD_EPSILON,
                                            tetrahedralize_surface)
-from vertebraflow.geometry.tets import boundary_surface, tet_quality, tet_volumes
+from vertebraflow.geometry.tets import boundary_surface, tet_quality
 from vertebraflow.geometry.image import grid, index_to_physical
 from vertebraflow.meshing.errors import MeshingError
 
