@@ -68,3 +68,42 @@ def test_box_outside_the_image_gives_an_empty_range():
     img = _image(np.eye(3))
     lo, hi = G.index_range_of_box(img, (1000, 1010, 0, 10, 0, 10))
     assert np.any(hi < lo)
+
+
+# ----------------------------------------------------------------------------- components
+def _two_blobs_and_a_corner():
+    x = np.zeros((6, 8, 8), dtype=bool)
+    x[1:3, 1:3, 1:3] = True      # 8 voxels
+    x[1:4, 5:8, 5:8] = True      # 27 voxels, the largest
+    x[3, 3, 3] = True            # touches the first blob only at a corner
+    return x
+
+
+def test_connectivity_full_joins_corners_face_does_not():
+    from vertebraflow.geometry import components as C
+
+    x = _two_blobs_and_a_corner()
+    assert C.label(x, "full")[1] == 2 and C.label(x, "face")[1] == 3
+    labels, n, sizes = C.label(x)
+    assert sizes[0] == 0 and sorted(sizes[1:]) == [9, 27]
+    with pytest.raises(ValueError, match="connectivity"):
+        C.label(x, "edge")
+
+
+def test_largest_touching_containing_nearest_and_small():
+    from vertebraflow.geometry import components as C
+
+    x = _two_blobs_and_a_corner()
+    assert C.largest(x).sum() == 27 and not C.largest(np.zeros_like(x)).any()
+    seed = np.zeros_like(x)
+    seed[1, 1, 1] = True
+    assert C.touching(x, seed).sum() == 9 and C.touching(x, seed, "face").sum() == 8
+    assert C.containing(x, (3, 3, 3)).sum() == 1 and not C.containing(x, (0, 0, 0)).any()
+    labels, k = C.nearest_to(x, np.array([2, 7, 7]), (1.0, 1.0, 1.0))
+    assert (labels == k).sum() == 27
+    labels, k = C.nearest_to(x, np.array([0, 0, 0]), (1.0, 1.0, 1.0))
+    assert (labels == k).sum() == 9
+    assert C.remove_small(x, 10).sum() == 27 and C.remove_small(x, 10, "face").sum() == 27
+    assert C.remove_small(x, 2, "face").sum() == 35  # the corner voxel is its own 1-voxel piece
+    # 2-D arrays too (the frame and disc code label pixels)
+    assert C.largest(x[1], "face").sum() == 9

@@ -37,6 +37,16 @@ def touching(x, seeds, connectivity="full"):
     return np.isin(labels, hit[hit > 0])
 
 
+def nearest_to(x, seed_index, spacing, connectivity="full"):
+    """(labels, k): the components of ``x`` and the label of the one with a voxel nearest ``seed_index`` (mm)."""
+    labels, n, _ = label(x, connectivity)
+    zyx = np.argwhere(x)
+    d = np.sqrt((((zyx - seed_index) * np.asarray(spacing)) ** 2).sum(axis=1))
+    nearest = np.full(n + 1, np.inf)
+    np.minimum.at(nearest, labels[tuple(zyx.T)], d)
+    return labels, int(np.argmin(nearest))
+
+
 def containing(x, index, connectivity="face"):
     """The component of ``x`` that holds the voxel ``index`` (empty if it is background)."""
     labels, _, _ = label(x, connectivity)

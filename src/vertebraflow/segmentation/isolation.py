@@ -138,12 +138,7 @@ def _cut_at_thin_contacts(solid, spacing, seed_index, min_voxels, cut_mm=RIB_CUT
     core = components.remove_small(morph.erode(solid, cut_mm, spacing), min_voxels)
     if not core.any():  # everything thinner than the cut: nothing to split
         core = solid
-    labels, n, _ = components.label(core)
-    zyx = np.argwhere(core)
-    d = np.sqrt((((zyx - seed_index) * np.asarray(spacing)) ** 2).sum(axis=1))
-    nearest = np.full(n + 1, np.inf)
-    np.minimum.at(nearest, labels[tuple(zyx.T)], d)
-    keep = int(np.argmin(nearest))
+    labels, keep = components.nearest_to(core, seed_index, spacing)
     _, idx = ndi.distance_transform_edt(labels == 0, sampling=spacing, return_indices=True)
     piece = solid & (labels[tuple(idx)] == keep)
     piece &= morph.dilate(labels == keep, cut_mm + regrow_mm, spacing)

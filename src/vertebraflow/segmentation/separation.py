@@ -58,12 +58,8 @@ def body_core(solid, spacing, seed_index, fraction=CORE_DEPTH_FRACTION):
     """The deep part of the solid bone nearest the seed: inside a vertebral body."""
     d = morph.depth(solid, spacing)
     cores = d >= fraction * d.max()
-    labels, n, _ = components.label(cores)
-    zyx = np.argwhere(cores)
-    dist = np.sqrt((((zyx - seed_index) * np.asarray(spacing)) ** 2).sum(axis=1))
-    nearest = np.full(n + 1, np.inf)
-    np.minimum.at(nearest, labels[tuple(zyx.T)], dist)
-    return labels == int(np.argmin(nearest))
+    labels, keep = components.nearest_to(cores, seed_index, spacing)
+    return labels == keep
 
 
 def column_profile(hs, centre, axis, spacing, radius):
