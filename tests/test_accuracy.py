@@ -12,7 +12,7 @@ from vertebraflow.personalisation.fits import fit_affine, fit_rigid, fit_similar
 from vertebraflow.geometry.mesh import random_surface_points
 from vertebraflow.personalisation.surface_distance import TriangleSurface
 
-from test_landmarks import LEVELS, smooth_mask
+from test_control_points import LEVELS, smooth_mask
 from oracles import point_to_surface_distance
 
 

@@ -17,11 +17,11 @@ import pytest
 
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation.kriging import KrigingDeformation
-from vertebraflow.io.control_points import LANDMARKS
+from vertebraflow.io.control_points import CONTROL_POINTS
 from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.indices import level_measures, spine_indices
 
-from test_landmarks import LEVELS, smooth_mask
+from test_control_points import LEVELS, smooth_mask
 from test_spine import LOCAL, LUMBAR, body_mesh, mirror, place, pose, synthetic_spine
 
 
@@ -116,7 +116,7 @@ def test_rim_points_stand_in_for_the_surface():
     # its plate slopes by atan(tan(-5 deg) / cos(8 deg))
     expected = np.degrees(np.arctan(np.tan(np.radians(-5.0)) / np.cos(np.radians(8.0))))
     assert e["inferior"]["sagittal_deg"] == pytest.approx(expected, abs=1e-9)
-    assert level_measures({n: pts[n] for n in LANDMARKS})["endplates"] is None   # neither surface nor rims
+    assert level_measures({n: pts[n] for n in CONTROL_POINTS})["endplates"] is None   # neither surface nor rims
 
 
 # ------------------------------------------------------------------ 2. real vertebrae, known rotations
@@ -275,7 +275,7 @@ NOISE_TOLERANCE_DEG = {"six": {"cobb": 6.0, "lordosis": 6.0, "axial": 8.0},
 
 @pytest.mark.parametrize("point_set", ["six", "extended"])
 def test_rotated_real_vertebrae_with_1mm_noise(standard, point_set):
-    names = list(LANDMARKS) if point_set == "six" else None
+    names = list(CONTROL_POINTS) if point_set == "six" else None
     _, _, truth_points, rotated_meshes = rotated_spine(standard, names=names)
     _, spinal = _truth(truth_points, rotated_meshes)
     per_truth, _ = _truth(truth_points, rotated_meshes)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vertebraflow.personalisation.kriging import (
-    LANDMARKS, ControlPointError, KrigingDeformation, drift_basis,
+    CONTROL_POINTS, ControlPointError, KrigingDeformation, drift_basis,
 )
 from vertebraflow.geometry.mesh import self_intersections
 from vertebraflow.geometry.tets import tet_inversions
@@ -55,10 +55,10 @@ def paper1():
 def test_paper_points_interpolate_exactly(path, kernel, drift):
     initial, final = read_point_pairs(path)
     k = KrigingDeformation(initial, final, drift=drift, kernel=kernel)
-    moved = k.apply(np.array([initial[n] for n in LANDMARKS]))
-    assert np.abs(moved - np.array([final[n] for n in LANDMARKS])).max() < 1e-6
+    moved = k.apply(np.array([initial[n] for n in CONTROL_POINTS]))
+    assert np.abs(moved - np.array([final[n] for n in CONTROL_POINTS])).max() < 1e-6
     assert np.abs(k.residuals()).max() < 1e-6
-    assert k.names == list(LANDMARKS)
+    assert k.names == list(CONTROL_POINTS)
 
 
 def test_paper_table2_moves_the_model(paper1):
@@ -217,7 +217,7 @@ def test_final_file_named_when_final_is_bad(tmp_path):
     initial = read_points(_paired(tmp_path, name="standard.csv"), prefix="initial_")
     final_path = tmp_path / "subject.csv"
     final_path.write_text("landmark,x,y,z\n" + "".join(
-        f"{n},{i},{i * i},{3 * i + 1}\n" for i, n in enumerate(LANDMARKS[:5])) + f"{LANDMARKS[5]},1,1,4\n")
+        f"{n},{i},{i * i},{3 * i + 1}\n" for i, n in enumerate(CONTROL_POINTS[:5])) + f"{CONTROL_POINTS[5]},1,1,4\n")
     with pytest.raises(ControlPointError) as err:
         KrigingDeformation(initial, read_points(final_path))
     msg = str(err.value)
@@ -259,7 +259,7 @@ def test_array_inputs_are_checked():
     bad[2, 1] = np.nan
     with pytest.raises(ControlPointError, match=r"final point.*not finite") as err:
         KrigingDeformation(x, bad)
-    assert err.value.landmark == LANDMARKS[2]
+    assert err.value.landmark == CONTROL_POINTS[2]
     with pytest.raises(ControlPointError, match=r"point 2.*not finite"):
         KrigingDeformation(x, bad, landmarks=None)
     with pytest.raises(ControlPointError, match="shape"):
@@ -325,7 +325,7 @@ def _tet_grid(lo, hi, n):
 
 
 def test_deformed_tet_grid_has_no_inversions(paper1):
-    initial = np.array([paper1[0][n] for n in LANDMARKS])
+    initial = np.array([paper1[0][n] for n in CONTROL_POINTS])
     g, tets = _tet_grid(initial.min(0) - 10, initial.max(0) + 10, 10)
     assert tet_inversions(g, tets) == 0
     assert tet_inversions(KrigingDeformation(*paper1).apply(g), tets) == 0
@@ -424,12 +424,12 @@ def test_the_names_both_give_are_used_at_least_the_six():
     from vertebraflow.io.control_points import EXTENDED
 
     rng = np.random.default_rng(4)
-    names = list(LANDMARKS) + list(EXTENDED)
+    names = list(CONTROL_POINTS) + list(EXTENDED)
     initial = {n: rng.uniform(-40, 40, 3) for n in names}
-    subset = list(LANDMARKS) + [EXTENDED[3], EXTENDED[0]]
+    subset = list(CONTROL_POINTS) + [EXTENDED[3], EXTENDED[0]]
     final = {n: initial[n] + rng.normal(0, 2.0, 3) for n in reversed(subset)}
     k = KrigingDeformation(initial, final)
-    assert k.names == list(LANDMARKS) + [EXTENDED[0], EXTENDED[3]]      # the six first, then the standard's order
+    assert k.names == list(CONTROL_POINTS) + [EXTENDED[0], EXTENDED[3]]      # the six first, then the standard's order
     assert np.abs(k.residuals()).max() < 1e-9
     with pytest.raises(ControlPointError, match=r"final points: missing landmark\(s\) \['left_pedicle_inferior'\]"):
         KrigingDeformation(initial, {n: p for n, p in final.items() if n != "left_pedicle_inferior"})

@@ -17,7 +17,7 @@ from vertebraflow.spine.model import read_multiblock
 
 # a 40 mm box standing in for a standard vertebra; LPS: +x left, -y anterior, +z superior
 CORNERS = np.array([[x, y, z] for x in (-20.0, 20.0) for y in (-20.0, 20.0) for z in (-20.0, 20.0)])
-LANDMARKS = {
+CONTROL_POINTS = {
     "endplate_superior_center": (0.0, -5.0, 20.0), "endplate_inferior_center": (0.0, -5.0, -20.0),
     "left_pedicle_superior": (12.0, 14.0, 12.0), "left_pedicle_inferior": (12.0, 14.0, -2.0),
     "right_pedicle_superior": (-12.0, 14.0, 12.0), "right_pedicle_inferior": (-12.0, 14.0, -2.0),
@@ -64,7 +64,7 @@ def box_model(folder, dz):
     io.write_ply(folder / "mc.ply", v, hull)
     io.write_ply(folder / "decimated.ply", v, hull)
     io.write_vtu(folder / "cdt.vtu", nodes, tets)
-    write_csv(folder / "landmarks.csv", {k: np.add(p, [0, 0, dz]) for k, p in LANDMARKS.items()})
+    write_csv(folder / "landmarks.csv", {k: np.add(p, [0, 0, dz]) for k, p in CONTROL_POINTS.items()})
     return {"initial": folder / "landmarks.csv", "surface": folder / "mc.ply",
             "decimated": folder / "decimated.ply", "tets": folder / "cdt.vtu"}
 

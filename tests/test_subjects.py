@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.distance import pdist
 
 from vertebraflow.personalisation.kriging import KrigingDeformation
-from vertebraflow.io.control_points import LANDMARKS, read_point_pairs
+from vertebraflow.io.control_points import CONTROL_POINTS, read_point_pairs
 from vertebraflow.personalisation.fits import similarity_transform
 from vertebraflow.personalisation.indices import spine_indices, vertebra_axes
 
@@ -17,7 +17,7 @@ from example_subjects import (  # tools/, on sys.path by conftest
 )
 
 from conftest import DATA
-from test_landmarks import LEVELS, smooth_mask
+from test_control_points import LEVELS, smooth_mask
 from test_spine import LUMBAR, body_mesh, synthetic_spine
 
 PAPER = [DATA / "control_points" / f"paper_subject{i}.csv" for i in (1, 2)]
@@ -32,7 +32,7 @@ def random_rotation(rng):
 
 
 def arr(points):
-    return np.array([points[n] for n in LANDMARKS])
+    return np.array([points[n] for n in CONTROL_POINTS])
 
 
 # ------------------------------------------------------------------ similarity
@@ -101,7 +101,7 @@ def test_the_mapping_is_the_one_a_similarity_fit_shows(path, detected):
     """Evidence for PAPER_NAMES: a proper similarity fits the paper's initial points onto ours
     (RMS 5-7 mm) only with the paper's left as the patient's right; keeping left = left, only a
     reflection fits (a rotation leaves >= 12 mm RMS)."""
-    swap = {n: n.replace("left", "@").replace("right", "left").replace("@", "right") for n in LANDMARKS}
+    swap = {n: n.replace("left", "@").replace("right", "left").replace("@", "right") for n in CONTROL_POINTS}
     initial, _ = read_point_pairs(path)
     for lv, ours in detected.items():
         fit = paper_subject_fit(path, ours)
@@ -121,10 +121,10 @@ def test_paper_subject_mapped_into_our_frame(path):
     initial, final = read_point_pairs(path)
     rng = np.random.default_rng(3)
     R, s, t = random_rotation(rng), 0.45, np.array([4.0, -120.0, 320.0])
-    ours = {n: s * R @ initial[n] + t for n in LANDMARKS}      # our detector = the paper's, moved
+    ours = {n: s * R @ initial[n] + t for n in CONTROL_POINTS}      # our detector = the paper's, moved
     got, rms = paper_subject_final_points(path, ours)
     assert rms < 1e-9
-    for n in LANDMARKS:
+    for n in CONTROL_POINTS:
         np.testing.assert_allclose(got[n], s * R @ final[n] + t, atol=1e-9)
     fit = paper_subject_fit(path, ours)
     assert fit["left_is_left"] and fit["reflection_rms_mm"] < 1e-9
@@ -133,17 +133,17 @@ def test_paper_subject_mapped_into_our_frame(path):
     got, rms = paper_subject_final_points(path, noisy, transfer="displacement")
     assert rms > 0.5
     fit = paper_subject_fit(path, noisy)
-    for n in LANDMARKS:
+    for n in CONTROL_POINTS:
         np.testing.assert_allclose(got[n], noisy[n] + fit["s"] * fit["R"] @ (final[n] - initial[n]), atol=1e-9)
     with pytest.raises(ValueError, match="transfer"):
         paper_subject_final_points(path, ours, transfer="nope")
 
 
 def test_paper_subject_reflected_frame_is_detected():
-    """Landmarks of a mirror-image vertebra: only a reflection fits, and the check says so."""
+    """ControlPoints of a mirror-image vertebra: only a reflection fits, and the check says so."""
     initial, _ = read_point_pairs(PAPER[0])
     M = np.diag([-1.0, 1.0, 1.0])
-    ours = {n: M @ initial[n] for n in LANDMARKS}           # same names, mirrored geometry
+    ours = {n: M @ initial[n] for n in CONTROL_POINTS}           # same names, mirrored geometry
     fit = paper_subject_fit(PAPER[0], ours)
     assert fit["reflection_rms_mm"] < 1e-9 < 1.0 < fit["rms_mm"]
     assert fit["reflection_det"] == pytest.approx(-1.0)

@@ -175,10 +175,10 @@ SUBJECTS = {"paper_subject1": ["L2"], "paper_subject2": ["L1"], "scoliosis_demo"
 
 @pytest.mark.parametrize("level", ["L1", "L2", "L3", "L4", "L5"])
 def test_landmarks_on_surface_left_is_left_superior_is_up(workflow_run, level):
-    from vertebraflow.io.control_points import EXTENDED, LANDMARKS, read_points
+    from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS, read_points
 
     pts = read_points(std(workflow_run, level, "landmarks.csv"))
-    assert list(pts) == list(LANDMARKS) + list(EXTENDED)
+    assert list(pts) == list(CONTROL_POINTS) + list(EXTENDED)
     assert read_points(std(workflow_run, level, "landmarks.mrk.json")).keys() == pts.keys()
     v, f = io.read_ply(std(workflow_run, level, "mc.ply"))
     d = point_to_surface_distance(np.array(list(pts.values())), v, f)

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import LANDMARKS, Landmarks, read_point_pairs
+from vertebraflow.io.control_points import CONTROL_POINTS, ControlPoints, read_point_pairs
 from vertebraflow.personalisation.fits import _as_array, similarity_transform
 from vertebraflow.personalisation.indices import (axial_rotation, coronal_angle, endplate_planes, sagittal_angle,
                                                   vertebra_axes)
@@ -42,7 +42,7 @@ from vertebraflow.spine.model import sorted_levels
 def apply_similarity(points, s, R, t):
     """``s R p + t`` for (N, 3) arrays or ``{name: (3,)}`` dicts (returns the same kind)."""
     if isinstance(points, dict):
-        return Landmarks({n: s * R @ np.asarray(p, dtype=np.float64) + t for n, p in points.items()})
+        return ControlPoints({n: s * R @ np.asarray(p, dtype=np.float64) + t for n, p in points.items()})
     p = np.asarray(points, dtype=np.float64)
     return s * p @ R.T + t
 
@@ -82,7 +82,7 @@ def paper_subject_fit(paper_csv, our_initial_landmarks, transfer="position") -> 
     if transfer not in TRANSFERS:
         raise ValueError(f"transfer={transfer!r}: expected one of {TRANSFERS}")
     initial, final = read_point_pairs(paper_csv)
-    names = list(LANDMARKS)
+    names = list(CONTROL_POINTS)
     for pts, role in ((initial, "paper initial"), (final, "paper final"), (our_initial_landmarks, "our initial")):
         missing = [n for n in names if n not in pts]
         if missing:
@@ -98,7 +98,7 @@ def paper_subject_fit(paper_csv, our_initial_landmarks, transfer="position") -> 
         out = apply_similarity(pf, s, R, t)
     else:
         out = oi + s * (pf - pi) @ R.T
-    mapped_final = Landmarks({n: out[i] for i, n in enumerate(names)})
+    mapped_final = ControlPoints({n: out[i] for i, n in enumerate(names)})
     _, R_ours = vertebra_axes(ours)
     _, R_mapped = vertebra_axes({n: mapped[i] for i, n in enumerate(names)})
     return {
@@ -208,7 +208,7 @@ def scoliosis_demo_final_points(standard_landmarks_by_level, cobb_deg=25.0, apex
         rot = frontal_rotation(theta[lv]) @ rotation_about(R0[:, 2], alpha[lv])
         trans = o - rot @ o + np.array([shift[lv], 0.0, 0.0])
         lm = standard_landmarks_by_level[lv]
-        final[lv] = Landmarks({name: rot @ np.asarray(p, dtype=np.float64) + trans for name, p in lm.items()})
+        final[lv] = ControlPoints({name: rot @ np.asarray(p, dtype=np.float64) + trans for name, p in lm.items()})
         rotations[lv] = (rot, trans)
         per[str(lv)] = {"imposed_frontal_rotation_deg": float(theta[lv]),
                         "imposed_axial_rotation_deg": float(alpha[lv]),
@@ -267,7 +267,7 @@ def synthetic_cohort(standard_landmarks_by_level, n_subjects, seed=0, max_cobb_d
     Gaussian noise of ``noise_mm`` per coordinate on every control point
     (stereo-radiographic reconstruction error). Deterministic for a given ``seed``.
 
-    Returns ``{subject_id: ({level: Landmarks}, truth)}`` with ids ``cohort0001``...
+    Returns ``{subject_id: ({level: ControlPoints}, truth)}`` with ids ``cohort0001``...
     """
     rng = np.random.default_rng(seed)
     width = max(4, len(str(n_subjects)))
@@ -280,10 +280,10 @@ def synthetic_cohort(standard_landmarks_by_level, n_subjects, seed=0, max_cobb_d
             final, truth = scoliosis_demo_final_points(standard_landmarks_by_level, cobb_deg=cobb, convex=convex,
                                                        apex_rotation_deg=apex)
         else:  # one level: no curve, only the noise
-            final = {lv: Landmarks(dict(lm)) for lv, lm in standard_landmarks_by_level.items()}
+            final = {lv: ControlPoints(dict(lm)) for lv, lm in standard_landmarks_by_level.items()}
             truth = {"imposed_cobb_deg": 0.0, "levels": list(final)}
         for lv, lm in final.items():
-            final[lv] = Landmarks({n: np.asarray(p, dtype=np.float64) + rng.normal(0.0, noise_mm, 3)
+            final[lv] = ControlPoints({n: np.asarray(p, dtype=np.float64) + rng.normal(0.0, noise_mm, 3)
                                    for n, p in lm.items()})
         truth["noise_mm"] = noise_mm
         out[f"cohort{i:0{width}d}"] = (final, truth)

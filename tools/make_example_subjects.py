@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io import read_ply, write_json  # noqa: E402
-from vertebraflow.io.control_points import LANDMARKS, read_points, write_csv  # noqa: E402
+from vertebraflow.io.control_points import CONTROL_POINTS, read_points, write_csv  # noqa: E402
 from example_subjects import paper_subject_fit, scoliosis_demo_final_points  # noqa: E402
 
 OUT = REPO / "data" / "subjects"
@@ -51,7 +51,7 @@ def main():
         fit = paper_subject_fit(REPO / "data" / "control_points" / f"{subject}.csv",
                                 read_points(standard(level, "landmarks.csv")), transfer="displacement")
         path = OUT / subject / f"{level}.csv"
-        write_csv(path, {n: fit["final"][n] for n in LANDMARKS})
+        write_csv(path, {n: fit["final"][n] for n in CONTROL_POINTS})
         write_json({"level": level, "transfer": "displacement", "scale_mm_per_unit": fit["s"],
                     "rms_mm": fit["rms_mm"], "reflection_rms_mm": fit["reflection_rms_mm"],
                     "left_is_left": fit["left_is_left"], "names": "paper's names read through "

@@ -18,7 +18,7 @@ sys.path.insert(0, str(REPO / "src"))
 import numpy as np  # noqa: E402
 
 from vertebraflow.io import read_ply  # noqa: E402
-from vertebraflow.io.control_points import LANDMARKS, read_points  # noqa: E402
+from vertebraflow.io.control_points import CONTROL_POINTS, read_points  # noqa: E402
 
 
 def main(level="L3"):
@@ -36,7 +36,7 @@ def main(level="L3"):
         order = np.argsort(v[:, depth] * (1 if not flip else -1))
         ax.scatter(v[order, i], v[order, j], s=0.2, c=v[order, depth], cmap="Greys", alpha=0.5)
         for name, p in pts.items():
-            six = name in LANDMARKS
+            six = name in CONTROL_POINTS
             ax.scatter(p[i], p[j], s=40 if six else 18, c="tab:red" if six else "tab:blue", zorder=3)
             if six or k == 2:
                 ax.annotate(name.replace("endplate_", "ep_").replace("_process", ""), (p[i], p[j]), fontsize=6,

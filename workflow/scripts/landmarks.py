@@ -1,8 +1,8 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import landmarks
+from vertebraflow.stages import control_points
 
 with rule_logging(snakemake.log[0]):
-    landmarks(
+    control_points(
         snakemake.input.mask,
         snakemake.input.mesh,
         snakemake.output.csv,

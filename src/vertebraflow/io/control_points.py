@@ -10,7 +10,7 @@ Two formats, chosen by the file name:
 * 3D Slicer Markups JSON (``.mrk.json`` or ``.json``): the control points of the
   file's ``Fiducial`` markups, label -> position (:mod:`vertebraflow.io.markups`).
 
-Names: the six stereo-radiographic points :data:`LANDMARKS` and the optional
+Names: the six stereo-radiographic points :data:`CONTROL_POINTS` and the optional
 :data:`EXTENDED` ones.  Files written with the reference paper's names (front/back of
 the end plate centre and of each pedicle) are read through :data:`PAPER_NAMES`:
 *front* is the superior and *back* the inferior point (the paper's end plate
@@ -20,13 +20,13 @@ ones), and the paper's *left* pedicle is the patient's *right*: a proper similar
 (rotation, scale, translation) fits the paper's initial points onto our detected
 points of L1-L5 with RMS 5.1-6.2 mm when left and right are swapped, but only a
 reflection fits them (14.3-15.1 mm for any rotation) when they are not
-(``tests/test_landmarks_io.py``).  A file may not mix the two naming schemes.
+(``tests/test_control_points_io.py``).  A file may not mix the two naming schemes.
 
-Points come back as a :class:`Landmarks` dict ``{name: np.array([x, y, z])}`` (LPS,
+Points come back as a :class:`ControlPoints` dict ``{name: np.array([x, y, z])}`` (LPS,
 mm) that also remembers its file and where each point is in it, so that later
 checks (:mod:`vertebraflow.personalisation.kriging`) can name the file and row of a bad point.
 
-Every problem is a :class:`LandmarkFileError` (a :class:`ControlPointError`, a
+Every problem is a :class:`ControlPointFileError` (a :class:`ControlPointError`, a
 ``ValueError``) whose one-line message names the file, the row (CSV: the row number a
 spreadsheet shows, header = row 1) or control point (JSON:
 ``markups[i].controlPoints[j]``), and the offending value (shortened to
@@ -34,7 +34,7 @@ spreadsheet shows, header = row 1) or control point (JSON:
 nested deeper than :data:`~vertebraflow.io.markups.MAX_JSON_DEPTH` and files with more than
 :data:`MAX_POINTS` points are refused before they are parsed.
 
-This module depends on numpy only, so the error classes and :data:`LANDMARKS` live
+This module depends on numpy only, so the error classes and :data:`CONTROL_POINTS` live
 here and :mod:`vertebraflow.personalisation.kriging` re-exports them (no circular import).
 """
 from __future__ import annotations
@@ -52,7 +52,7 @@ from vertebraflow.io import atomic_output
 #: The six stereo-radiographic control points per vertebra (Aubin et al. 1997), in the
 #: order files are written: centres of the superior and inferior end plates, superior
 #: and inferior extremities of each pedicle.
-LANDMARKS = (
+CONTROL_POINTS = (
     "endplate_superior_center",
     "endplate_inferior_center",
     "left_pedicle_superior",
@@ -82,7 +82,7 @@ EXTENDED = (
 )
 
 #: Every name the detector writes (a standard model given by the user may have others).
-ALL_NAMES = LANDMARKS + EXTENDED
+ALL_NAMES = CONTROL_POINTS + EXTENDED
 
 #: The reference paper's names (Tables 2-3, the earlier releases' files) -> ours; see the
 #: module docstring for the evidence (front = superior, back = inferior, left <-> right).
@@ -134,11 +134,11 @@ class ControlPointError(ValueError):
         super().__init__(f"{prefix}: {message}" if prefix else message)
 
 
-class LandmarkFileError(ControlPointError):
+class ControlPointFileError(ControlPointError):
     """A landmark file cannot be read: missing, malformed, or a bad value in it."""
 
 
-class Landmarks(dict):
+class ControlPoints(dict):
     """``{name: np.array([x, y, z])}`` (LPS mm) plus where each point came from.
 
     ``path`` is the source file (``None`` if built in memory) and ``locations`` maps
@@ -160,31 +160,31 @@ class Landmarks(dict):
 
 
 # ------------------------------------------------------------------ reading
-def read_points(path, prefix="") -> Landmarks:
-    """Landmarks of a CSV/TSV or Slicer markups JSON file, as ``{name: (3,) array}`` LPS mm.
+def read_points(path, prefix="") -> ControlPoints:
+    """ControlPoints of a CSV/TSV or Slicer markups JSON file, as ``{name: (3,) array}`` LPS mm.
 
     ``prefix`` selects the coordinate columns of a CSV (``prefix + "x"`` etc.), e.g.
     ``"initial_"`` or ``"final_"`` for a paired file; it must be empty for JSON.
-    Raises :class:`LandmarkFileError` naming the file, row/point and value.
+    Raises :class:`ControlPointFileError` naming the file, row/point and value.
     """
     path = Path(path)
     if not path.is_file():
-        raise LandmarkFileError("file not found" if not path.exists() else "not a regular file", path)
+        raise ControlPointFileError("file not found" if not path.exists() else "not a regular file", path)
     kind = _kind(path)
     size = path.stat().st_size
     if size > MAX_FILE_BYTES:
-        raise LandmarkFileError(f"file of {size:,} bytes is larger than the {MAX_FILE_BYTES:,} bytes a control "
+        raise ControlPointFileError(f"file of {size:,} bytes is larger than the {MAX_FILE_BYTES:,} bytes a control "
                                 f"point file may have (a few hundred bytes per point)", path)
     if kind == "json":
         if prefix:
-            raise LandmarkFileError(f"prefix {prefix!r} only applies to CSV files", path)
+            raise ControlPointFileError(f"prefix {prefix!r} only applies to CSV files", path)
         from vertebraflow.io.markups import read_markups  # markups.py builds on this module
 
         points = read_markups(path)
     else:
         points = _read_csv(path, prefix, delimiter="\t" if kind == "tsv" else ",")
     if len(points) > MAX_POINTS:
-        raise LandmarkFileError(f"{len(points)} points; at most {MAX_POINTS} are accepted", path)
+        raise ControlPointFileError(f"{len(points)} points; at most {MAX_POINTS} are accepted", path)
     return _paper_names(points)
 
 
@@ -196,11 +196,11 @@ def _paper_names(points):
     clash = [n for n in old if PAPER_NAMES[n] in points]
     if clash:
         n = clash[0]
-        raise LandmarkFileError(f"has both the paper's name {n!r} and ours {PAPER_NAMES[n]!r} (the paper's "
+        raise ControlPointFileError(f"has both the paper's name {n!r} and ours {PAPER_NAMES[n]!r} (the paper's "
                                 f"name means ours); use one naming scheme", points.path, points.location(n), n)
     renamed = {PAPER_NAMES.get(n, n): p for n, p in points.items()}
     locations = {PAPER_NAMES.get(n, n): w for n, w in points.locations.items()}
-    return Landmarks(renamed, points.path, locations, {PAPER_NAMES[n]: n for n in old})
+    return ControlPoints(renamed, points.path, locations, {PAPER_NAMES[n]: n for n in old})
 
 
 def read_point_pairs(path):
@@ -216,14 +216,14 @@ def _kind(path):
         return "csv"
     if name.endswith(".tsv"):
         return "tsv"
-    raise LandmarkFileError("unknown landmark file type; expected .csv, .tsv or .mrk.json", path)
+    raise ControlPointFileError("unknown landmark file type; expected .csv, .tsv or .mrk.json", path)
 
 
 def _read_text(path):
     try:
         return path.read_text(encoding="utf-8-sig")  # tolerate a BOM (spreadsheet exports)
     except UnicodeDecodeError as exc:
-        raise LandmarkFileError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path) from None
+        raise ControlPointFileError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path) from None
 
 
 def _read_csv(path, prefix, delimiter):
@@ -233,7 +233,7 @@ def _read_csv(path, prefix, delimiter):
     numbered = [(i, [c.strip() for c in r]) for i, r in enumerate(rows, start=1)]
     numbered = [(i, r) for i, r in numbered if any(r) and not r[0].startswith("#")]
     if not numbered:
-        raise LandmarkFileError("empty file; expected a header row 'landmark,x,y,z'", path)
+        raise ControlPointFileError("empty file; expected a header row 'landmark,x,y,z'", path)
     header_row, header = numbered[0]
     while header and not header[-1]:  # spreadsheet exports may pad rows with empty cells
         header = header[:-1]
@@ -244,12 +244,12 @@ def _read_csv(path, prefix, delimiter):
         hint = ""
         if not prefix and "initial_x" in lower:
             hint = "; this is a paired file: use read_point_pairs() or prefix='initial_'/'final_'"
-        raise LandmarkFileError(
+        raise ControlPointFileError(
             f"header {_short(header)} lacks column(s) {missing}; expected 'landmark,{','.join(coords)}'"
             f" (a header row is required){hint}", path, f"row {header_row}")
     dup_cols = sorted({h for h in lower if lower.count(h) > 1 and h})
     if dup_cols:
-        raise LandmarkFileError(f"header repeats column(s) {dup_cols}", path, f"row {header_row}")
+        raise ControlPointFileError(f"header repeats column(s) {dup_cols}", path, f"row {header_row}")
     col = {name: lower.index(name) for name in ["landmark", *coords]}
 
     points, locations = {}, {}
@@ -258,33 +258,33 @@ def _read_csv(path, prefix, delimiter):
         while len(cells) > len(header) and not cells[-1]:
             cells = cells[:-1]
         if len(cells) != len(header):
-            raise LandmarkFileError(
+            raise ControlPointFileError(
                 f"has {len(cells)} field(s) but the header has {len(header)}: {_short(delimiter.join(cells))}",
                 path, where)
         name = cells[col["landmark"]]
         if not name:
-            raise LandmarkFileError("empty landmark name", path, where)
+            raise ControlPointFileError("empty landmark name", path, where)
         if name in points:
-            raise LandmarkFileError(f"landmark repeated (first at {locations[name]})", path, where, name)
+            raise ControlPointFileError(f"landmark repeated (first at {locations[name]})", path, where, name)
         xyz = []
         for c in coords:
             xyz.append(_number(cells[col[c]], path, f"{where}, column {c!r}", name))
         points[name] = np.array(xyz, dtype=np.float64)
         locations[name] = where
     if not points:
-        raise LandmarkFileError("no landmark rows after the header", path)
-    return Landmarks(points, path, locations)
+        raise ControlPointFileError("no landmark rows after the header", path)
+    return ControlPoints(points, path, locations)
 
 
 def _number(value, path, where, name):
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise LandmarkFileError(f"value {_short(value)} is not a number", path, where, name) from None
+        raise ControlPointFileError(f"value {_short(value)} is not a number", path, where, name) from None
     if isinstance(value, bool):
-        raise LandmarkFileError(f"value {_short(value)} is not a number", path, where, name)
+        raise ControlPointFileError(f"value {_short(value)} is not a number", path, where, name)
     if not math.isfinite(number):
-        raise LandmarkFileError(f"value {_short(value)} is not finite", path, where, name)
+        raise ControlPointFileError(f"value {_short(value)} is not finite", path, where, name)
     return number
 
 

@@ -2,7 +2,7 @@
 
 Reading keeps the control points of the file's ``Fiducial`` markups, label -> position;
 ``RAS`` files are converted to LPS (x and y negated), ``um`` coordinates to mm. Errors
-and the :class:`~vertebraflow.io.control_points.Landmarks` result are those of
+and the :class:`~vertebraflow.io.control_points.ControlPoints` result are those of
 :mod:`vertebraflow.io.control_points`, whose :func:`~vertebraflow.io.control_points.read_points`
 reads ``.json`` files through :func:`read_markups`.
 """
@@ -15,7 +15,7 @@ import re
 import numpy as np
 
 from vertebraflow.io import atomic_output
-from vertebraflow.io.control_points import LandmarkFileError, Landmarks, _ordered, _read_text, _short
+from vertebraflow.io.control_points import ControlPointFileError, ControlPoints, _ordered, _read_text, _short
 
 #: Deepest JSON nesting accepted (a Slicer point list is 5 deep).
 MAX_JSON_DEPTH = 32
@@ -39,68 +39,68 @@ def _json_depth(text):
 
 
 def read_markups(path):
-    """Fiducial control points of a 3D Slicer markups JSON file (LPS mm), as :class:`Landmarks`."""
+    """Fiducial control points of a 3D Slicer markups JSON file (LPS mm), as :class:`ControlPoints`."""
     text = _read_text(path)
     depth = _json_depth(text)
     if depth > MAX_JSON_DEPTH:
-        raise LandmarkFileError(f"JSON nested {depth} deep; a markups file is at most {MAX_JSON_DEPTH} deep", path)
+        raise ControlPointFileError(f"JSON nested {depth} deep; a markups file is at most {MAX_JSON_DEPTH} deep", path)
     try:
         doc = json.loads(text)
     except RecursionError:   # cannot happen after the depth check; kept as a last guard
-        raise LandmarkFileError("JSON nested too deep", path) from None
+        raise ControlPointFileError("JSON nested too deep", path) from None
     except json.JSONDecodeError as exc:
-        raise LandmarkFileError(f"invalid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}",
+        raise ControlPointFileError(f"invalid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}",
                                 path) from None
     markups = doc.get("markups") if isinstance(doc, dict) else None
     if not isinstance(markups, list):
-        raise LandmarkFileError("not a Slicer markups file: no 'markups' list at the top level", path)
+        raise ControlPointFileError("not a Slicer markups file: no 'markups' list at the top level", path)
     points, locations, found_fiducial = {}, {}, False
     for m, markup in enumerate(markups):
         mwhere = f"markups[{m}]"
         if not isinstance(markup, dict):
-            raise LandmarkFileError("markup is not a JSON object", path, mwhere)
+            raise ControlPointFileError("markup is not a JSON object", path, mwhere)
         if markup.get("type") != "Fiducial":
             continue  # lines, planes, ROIs... are not landmarks
         found_fiducial = True
         system = markup.get("coordinateSystem", "LPS")  # the schema's default
         if system not in ("LPS", "RAS"):
-            raise LandmarkFileError(f"coordinateSystem {_short(system)}; expected 'LPS' or 'RAS'", path, mwhere)
+            raise ControlPointFileError(f"coordinateSystem {_short(system)}; expected 'LPS' or 'RAS'", path, mwhere)
         scale = _unit_scale(markup.get("coordinateUnits", "mm"), path, mwhere)
         flip = np.array([-1.0, -1.0, 1.0]) if system == "RAS" else np.ones(3)
         cps = markup.get("controlPoints", [])
         if not isinstance(cps, list):
-            raise LandmarkFileError("'controlPoints' is not a list", path, mwhere)
+            raise ControlPointFileError("'controlPoints' is not a list", path, mwhere)
         for j, cp in enumerate(cps):
             where = f"{mwhere}.controlPoints[{j}]"
             if not isinstance(cp, dict):
-                raise LandmarkFileError("control point is not a JSON object", path, where)
+                raise ControlPointFileError("control point is not a JSON object", path, where)
             name = cp.get("label")
             if not isinstance(name, str) or not name.strip():
-                raise LandmarkFileError(f"missing or empty 'label' ({_short(name)})", path, where)
+                raise ControlPointFileError(f"missing or empty 'label' ({_short(name)})", path, where)
             name = name.strip()
             if name in points:
-                raise LandmarkFileError(f"label repeated (first at {locations[name]})", path, where, name)
+                raise ControlPointFileError(f"label repeated (first at {locations[name]})", path, where, name)
             status = cp.get("positionStatus", "defined")
             if status != "defined":
-                raise LandmarkFileError(f"point not placed (positionStatus {_short(status)})", path, where, name)
+                raise ControlPointFileError(f"point not placed (positionStatus {_short(status)})", path, where, name)
             pos = cp.get("position")
             if not isinstance(pos, list) or len(pos) != 3:
-                raise LandmarkFileError(f"'position' {_short(pos)} is not a list of 3 numbers", path, where, name)
+                raise ControlPointFileError(f"'position' {_short(pos)} is not a list of 3 numbers", path, where, name)
             xyz = [_json_number(v, path, f"{where}.position[{k}]", name) for k, v in enumerate(pos)]
             points[name] = np.array(xyz, dtype=np.float64) * flip * scale
             locations[name] = where
     if not found_fiducial:
-        raise LandmarkFileError("no 'Fiducial' markup (point list) in the file", path)
+        raise ControlPointFileError("no 'Fiducial' markup (point list) in the file", path)
     if not points:
-        raise LandmarkFileError("the Fiducial markup has no control points", path)
-    return Landmarks(points, path, locations)
+        raise ControlPointFileError("the Fiducial markup has no control points", path)
+    return ControlPoints(points, path, locations)
 
 
 def _json_number(value, path, where, name):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise LandmarkFileError(f"value {_short(value)} is not a number", path, where, name)
+        raise ControlPointFileError(f"value {_short(value)} is not a number", path, where, name)
     if not math.isfinite(value):  # json accepts NaN/Infinity literals
-        raise LandmarkFileError(f"value {_short(value)} is not finite", path, where, name)
+        raise ControlPointFileError(f"value {_short(value)} is not finite", path, where, name)
     return float(value)
 
 
@@ -110,7 +110,7 @@ def _unit_scale(units, path, where):
         return 1.0
     if code == "um":
         return 1e-3
-    raise LandmarkFileError(f"coordinateUnits {_short(units)}; expected 'mm' or 'um'", path, where)
+    raise ControlPointFileError(f"coordinateUnits {_short(units)}; expected 'mm' or 'um'", path, where)
 
 
 def write_markups_json(path, points, description=None):

@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from vertebraflow.io.control_points import LANDMARKS
+from vertebraflow.io.control_points import CONTROL_POINTS
 from .fits import FITS
 from vertebraflow.geometry.mesh import random_surface_points
 
@@ -71,7 +71,7 @@ def pairs_of_levels(levels_by_scan, all_pairs=False):
 def point_names(source_points, target_points, point_set):
     """The names a point set uses for a pair: the six, or every name both levels have."""
     if point_set == "six":
-        names = list(LANDMARKS)
+        names = list(CONTROL_POINTS)
     elif point_set == "extended":
         names = [n for n in source_points if n in target_points]
     else:

@@ -3,7 +3,7 @@
 ``detect_control_points(mask_image, surface=None)`` takes a binary SimpleITK mask of
 one vertebra (any spacing, origin, direction) and returns ``{name: np.array([x, y, z])}``
 in patient mm, LPS: the six stereo-radiographic points of Aubin et al. (1997) and
-Delorme et al. (2003) (:data:`~vertebraflow.io.control_points.LANDMARKS`) and, unless
+Delorme et al. (2003) (:data:`~vertebraflow.io.control_points.CONTROL_POINTS`) and, unless
 ``extended=False``, the extended set (:data:`~vertebraflow.io.control_points.EXTENDED`).
 Every point lies on the vertebra's surface (the marching-cubes surface of the mask, or
 the ``surface`` given).  Left is the patient's left (+x in LPS), also for a mirrored
@@ -37,7 +37,7 @@ Limitations: superior must be within ~45 degrees of patient +z (head); a vertebr
 the scan (T12 at the top of the bundled lumbar CT) has no superior end plate, so its
 "end plate" points are on the cut face (a warning says so); a mask that holds more than
 one vertebra or other bone gives an ambiguous body axis (warning) or no canal
-(:class:`LandmarkError`).  Hand-written: no library detects vertebral landmarks.
+(:class:`DetectionError`).  Hand-written: no library detects vertebral landmarks.
 """
 from __future__ import annotations
 
@@ -46,11 +46,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage as ndi
 
-from vertebraflow.io.control_points import EXTENDED, LANDMARKS, Landmarks
-from .frame import (WORK_SPACING_MM, FrameGrid, LandmarkError, analyse, largest, mask_frame, prepare_mask,
+from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS, ControlPoints
+from .frame import (WORK_SPACING_MM, FrameGrid, DetectionError, analyse, largest, mask_frame, prepare_mask,
                     touches_border)
 
-__all__ = ["detect_control_points", "ControlPointDetails", "LandmarkError"]
+__all__ = ["detect_control_points", "ControlPointDetails", "DetectionError"]
 
 #: Grid spacing (mm) of the volume around the canal in which the pedicles are measured.
 PEDICLE_SPACING_MM = 0.5
@@ -81,7 +81,7 @@ CORNER_TOLERANCE_MM = 0.5
 class ControlPointDetails:
     """Intermediate measurements of :func:`detect_control_points` (patient mm, LPS)."""
 
-    points: Landmarks
+    points: ControlPoints
     center: np.ndarray                 # body centroid
     axes: np.ndarray                   # 3x3, columns: left, posterior, superior unit vectors
     canal_center: np.ndarray
@@ -159,7 +159,7 @@ def _endplate_centres(tri_u, body_u):
         d = np.array([0.0, 0.0, sign])
         hits = ray_hits(bc, d, reach, tri_u)
         if len(hits) == 0:
-            raise LandmarkError(f"the body's axis does not cross its {name} end plate")
+            raise DetectionError(f"the body's axis does not cross its {name} end plate")
         out[name] = bc + hits[-1] * d
     return out
 
@@ -179,7 +179,7 @@ def _rims(verts_u, near_body, centre_sup, centre_inf, body_u):
                                  ("left", coronal, v[:, 0]), ("right", coronal, -v[:, 0])):
             k = _corner(verts_u, band & half, score + s * v[:, 2])
             if k is None:
-                raise LandmarkError(f"no body surface for the {plate} end plate's {rim} rim")
+                raise DetectionError(f"no body surface for the {plate} end plate's {rim} rim")
             out[f"endplate_{plate}_{rim}"] = k
     return out
 
@@ -209,7 +209,7 @@ def _window(fine, canal, side):
 
 
 def _isthmus(fine, canal, side):
-    """The pedicle's isthmus on one side (frame mm) -> dict, or LandmarkError.
+    """The pedicle's isthmus on one side (frame mm) -> dict, or DetectionError.
 
     Coronal sections beside the canal are followed backwards from 1 mm in front of the
     canal's front (the body's back wall).  The pedicle starts at the first section whose
@@ -251,7 +251,7 @@ def _isthmus(fine, canal, side):
             hi += 1
         found.append((ys[j], j, (hi - lo + 1) * sp, x0 + xc, lo, hi, sec.sum() * sp * sp))
     if not found:
-        raise LandmarkError(f"no pedicle beside the canal on the {side} side (no section free of the body "
+        raise DetectionError(f"no pedicle beside the canal on the {side} side (no section free of the body "
                             f"within {PEDICLE_SEARCH_BACK_MM:g} mm behind the canal's front)")
     # the isthmus: the middle of the sections within one grid step of the least height
     # (heights are flat along a pedicle; the first minimum would jump with the grid)
@@ -303,7 +303,7 @@ def _arch(verts_u, canal, body_u):
             verts_u, behind_pedicles & (s * dx >= 6.0) & (s * dx <= 25.0), -z)
     missing = [n for n, k in out.items() if k is None]
     if missing:
-        raise LandmarkError(f"no bone found for {missing}")
+        raise DetectionError(f"no bone found for {missing}")
     return out
 
 
@@ -329,12 +329,12 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
 
     Returns
     -------
-    :class:`~vertebraflow.io.control_points.Landmarks` (names: the six, then the extended
+    :class:`~vertebraflow.io.control_points.ControlPoints` (names: the six, then the extended
     ones), or :class:`ControlPointDetails`.
 
     Raises
     ------
-    LandmarkError
+    DetectionError
         If the mask is empty or has no canal, no body or no pedicle.
     """
     from vertebraflow.geometry import mesh as _mesh
@@ -372,8 +372,8 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
         for name, k in (_rims(verts_u, near, plates["superior"], plates["inferior"], a.body_u)
                         | _arch(verts_u, can, a.body_u)).items():
             points[name] = verts_u[k]
-    names = list(LANDMARKS) + (list(EXTENDED) if extended else [])
-    result = Landmarks({n: to_patient(points[n]) for n in names})
+    names = list(CONTROL_POINTS) + (list(EXTENDED) if extended else [])
+    result = ControlPoints({n: to_patient(points[n]) for n in names})
 
     warnings = []
     if touches_border(inside, mask_image, R[:, 2]):

@@ -45,7 +45,7 @@ BODY_AXIS_MAX_TURN_DEG = 30.0
 BODY_OPENING_MM = 8.0
 
 
-class LandmarkError(ValueError):
+class DetectionError(ValueError):
     """The mask does not show the structures needed (canal, body, pedicles)."""
 
 
@@ -91,7 +91,7 @@ def find_canal(grid):
         holes = ndi.binary_fill_holes(p) & ~p
         if holes.any():
             return largest(holes), float(r_mm)
-    raise LandmarkError("no spinal canal: the mask's projection along the vertebra's axis has no hole "
+    raise DetectionError("no spinal canal: the mask's projection along the vertebra's axis has no hole "
                         "(not a whole vertebra, or the arch is missing)")
 
 
@@ -102,11 +102,11 @@ def find_body(grid, canal):
     foot = anterior.any(axis=0)
     opened = ndi.binary_opening(foot, structure=disk(BODY_OPENING_MM / grid.sp))
     if not opened.any():
-        raise LandmarkError("no vertebral body anterior to the canal")
+        raise DetectionError("no vertebral body anterior to the canal")
     foot = largest(opened)
     body = largest(anterior & foot[None])
     if body.sum() * grid.sp ** 3 < 1000.0:
-        raise LandmarkError(f"vertebral body too small ({body.sum() * grid.sp ** 3:.0f} mm^3)")
+        raise DetectionError(f"vertebral body too small ({body.sum() * grid.sp ** 3:.0f} mm^3)")
     return body, foot
 
 
@@ -195,7 +195,7 @@ def mask_frame(mask_float, corners, c0, spacing=WORK_SPACING_MM, iterations=FRAM
         ant = bc - a.canal_u
         ant = ant - sup * (ant @ sup)
         if np.linalg.norm(ant) < 1e-6:
-            raise LandmarkError("canal centre and body centroid coincide: no antero-posterior axis")
+            raise DetectionError("canal centre and body centroid coincide: no antero-posterior axis")
         post = -ant / np.linalg.norm(ant)
         rn = np.c_[np.cross(post, sup), post, sup]
         c = c + R @ bc
@@ -206,11 +206,11 @@ def mask_frame(mask_float, corners, c0, spacing=WORK_SPACING_MM, iterations=FRAM
 def prepare_mask(mask_image, label=None):
     """-> (inside (z, y, x) bool, float image, corners (8, 3) mm, centroid (3,) mm) of a 3-D mask."""
     if mask_image.GetDimension() != 3:
-        raise LandmarkError(f"need a 3-D mask, got dimension {mask_image.GetDimension()}")
+        raise DetectionError(f"need a 3-D mask, got dimension {mask_image.GetDimension()}")
     arr = sitk.GetArrayFromImage(mask_image)
     inside = (arr == label) if label is not None else (arr != 0)
     if not inside.any():
-        raise LandmarkError("mask is empty")
+        raise DetectionError("mask is empty")
     zyx = np.argwhere(inside)
     lo, hi = zyx.min(0)[::-1] - 0.5, zyx.max(0)[::-1] + 0.5
     corners = index_to_physical(mask_image, np.array([[a, b, c] for a in (lo[0], hi[0])

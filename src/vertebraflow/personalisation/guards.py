@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import LANDMARKS, ControlPointError
+from vertebraflow.io.control_points import CONTROL_POINTS, ControlPointError
 from .fits import fit_affine, principal_stretches, similarity_transform
 
 #: One of the six subject points farther than this (mm) from the standard's, the similarity
@@ -59,7 +59,7 @@ def check_subject_points(initial, final):
     """
     path = getattr(final, "path", None)
     where = getattr(final, "locations", {}) or {}
-    six = [n for n in LANDMARKS if n in initial and n in final]
+    six = [n for n in CONTROL_POINTS if n in initial and n in final]
     if len(six) < 4:
         return {"scale": float("nan"), "rms_mm": float("nan"), "max_mm": float("nan")}
     x = np.array([np.asarray(initial[n], dtype=np.float64) for n in six])

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import LANDMARKS
+from vertebraflow.io.control_points import CONTROL_POINTS
 
 #: End plate vertices: within this distance (mm) of the plate centre across the superior axis.
 ENDPLATE_RADIUS_MM = 12.0
@@ -71,7 +71,7 @@ def _need(points, names):
 
 def vertebra_axes(points):
     """``(origin, R)`` of one vertebra from its six points; ``R`` columns: lateral, posterior, superior."""
-    p = _need(points, LANDMARKS)
+    p = _need(points, CONTROL_POINTS)
     e_s = _unit(p["endplate_superior_center"] - p["endplate_inferior_center"])
     left = 0.5 * (p["left_pedicle_superior"] + p["left_pedicle_inferior"])
     right = 0.5 * (p["right_pedicle_superior"] + p["right_pedicle_inferior"])

@@ -37,14 +37,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import LANDMARKS, ControlPointError, Landmarks  # noqa: F401  (re-exported)
+from vertebraflow.io.control_points import CONTROL_POINTS, ControlPointError, ControlPoints  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.point_checks import MAX_COORDINATE_MM  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.point_checks import PointSet as _PointSet
 from vertebraflow.personalisation.point_checks import check_flat as _check_flat
 from vertebraflow.personalisation.point_checks import check_points as _check_points
 from vertebraflow.personalisation.point_checks import coerce_pair as _coerce_pair
 
-__all__ = ["LANDMARKS", "ControlPointError", "KrigingDeformation", "drift_basis", "DRIFTS", "KERNELS"]
+__all__ = ["CONTROL_POINTS", "ControlPointError", "KrigingDeformation", "drift_basis", "DRIFTS", "KERNELS"]
 
 #: what the field is built on: the kriging alone, or a rigid / similarity map plus kriging
 PREALIGN = ("none", "rigid", "similarity")
@@ -144,12 +144,12 @@ class KrigingDeformation:
 
     Parameters
     ----------
-    initial, final : dict ``{landmark: (3,)}`` (e.g. from :func:`landmarks_io.read_points`)
+    initial, final : dict ``{landmark: (3,)}`` (e.g. from :func:`vertebraflow.io.control_points.read_points`)
         or (N, 3) arrays in the same order. Patient mm, LPS.
     drift : 'constant' | 'linear' | 'quadratic' (or 0, 1, 2).
     kernel : 'linear' (K(h)=h, the paper's), 'cubic' (h^3) or 'thin_plate_spline' (h^2 log h).
     nugget : >= 0; 0 interpolates exactly, > 0 smooths (SciPy ``smoothing``).
-    landmarks : the names required (default :data:`LANDMARKS`, the six).  With dicts the
+    landmarks : the names required (default :data:`CONTROL_POINTS`, the six).  With dicts the
         field goes through every name both give (e.g. the six plus any extended points
         the subject's file has); a final name the initial points lack is refused.
         ``None``: dicts must give the same names; arrays any number of points.
@@ -168,7 +168,7 @@ class KrigingDeformation:
     """
 
     def __init__(self, initial, final, drift="linear", kernel="linear", nugget=0.0, *,
-                 landmarks=LANDMARKS, tol=1e-6, prealign="none"):
+                 landmarks=CONTROL_POINTS, tol=1e-6, prealign="none"):
         from scipy.interpolate import RBFInterpolator
 
         self.degree = _drift_degree(drift)

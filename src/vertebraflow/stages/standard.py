@@ -166,7 +166,7 @@ def compare_meshes(mc_path, cdt_path, out_path):
 # ------------------------------------------------------------------ personalisation
 
 
-def landmarks(mask_path, mesh_path, csv_path, mrk_path, override=None, level=None):
+def control_points(mask_path, mesh_path, csv_path, mrk_path, override=None, level=None):
     """The initial control points on the standard model (the six and the extended set): detected, or the user's file."""
     from vertebraflow.io.control_points import read_points, write_csv
     from vertebraflow.io.markups import write_markups_json

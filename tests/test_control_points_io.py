@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from vertebraflow.io.control_points import (
-    EXTENDED, LANDMARKS, MAX_FILE_BYTES, PAPER_NAMES, ControlPointError,
-    LandmarkFileError, Landmarks, read_point_pairs, read_points, write_csv,
+    EXTENDED, CONTROL_POINTS, MAX_FILE_BYTES, PAPER_NAMES, ControlPointError,
+    ControlPointFileError, ControlPoints, read_point_pairs, read_points, write_csv,
 )
 from vertebraflow.io.markups import MARKUPS_SCHEMA, MAX_JSON_DEPTH, write_markups_json
 
@@ -58,7 +58,7 @@ _POINT_LIST_SCHEMA = {
 def _points(seed=0):
     rng = np.random.default_rng(seed)
     # awkward floats on purpose: the round trip must be exact, not to 6 digits
-    return {name: rng.normal(scale=80.0, size=3) for name in LANDMARKS}
+    return {name: rng.normal(scale=80.0, size=3) for name in CONTROL_POINTS}
 
 
 def _markups(points, system="LPS", **extra):
@@ -80,8 +80,8 @@ def test_csv_round_trip_is_exact(tmp_path):
     write_csv(tmp_path / "p.csv", pts)
     back = read_points(tmp_path / "p.csv")
     _assert_same(pts, back)
-    assert isinstance(back, Landmarks) and back.path == str(tmp_path / "p.csv")
-    assert back.locations[LANDMARKS[0]] == "row 2"  # header is row 1
+    assert isinstance(back, ControlPoints) and back.path == str(tmp_path / "p.csv")
+    assert back.locations[CONTROL_POINTS[0]] == "row 2"  # header is row 1
     assert (tmp_path / "p.csv").read_text().splitlines()[0] == "landmark,x,y,z"
     assert [p.name for p in tmp_path.iterdir()] == ["p.csv"]  # atomic: no temp file left
 
@@ -102,7 +102,7 @@ def test_markups_round_trip_and_schema(tmp_path):
     assert [c["id"] for c in m["controlPoints"]] == ["1", "2", "3", "4", "5", "6"]
     back = read_points(out)
     _assert_same(pts, back)
-    assert back.locations[LANDMARKS[2]] == "markups[0].controlPoints[2]"
+    assert back.locations[CONTROL_POINTS[2]] == "markups[0].controlPoints[2]"
     assert sorted(p.name for p in out.parent.iterdir()) == ["L3.mrk.json"]
 
 
@@ -120,7 +120,7 @@ def test_ras_file_is_converted_to_lps(tmp_path):
     path.write_text(json.dumps(_markups(ras, system="RAS")))
     got = read_points(path)
     _assert_same(lps, got, tol=0)
-    assert not np.allclose(got[LANDMARKS[0]], ras[LANDMARKS[0]])  # really negated
+    assert not np.allclose(got[CONTROL_POINTS[0]], ras[CONTROL_POINTS[0]])  # really negated
 
 
 def test_micrometre_units_and_default_lps(tmp_path):
@@ -136,14 +136,14 @@ def test_non_fiducial_markups_are_ignored(tmp_path):
     doc = _markups(_points(4))
     doc["markups"].insert(0, {"type": "Line", "controlPoints": [{"label": "L-1", "position": [0, 0, 0]}]})
     got = read_points(_write(tmp_path / "m.mrk.json", json.dumps(doc)))
-    assert list(got) == list(LANDMARKS)
-    assert got.locations[LANDMARKS[0]] == "markups[1].controlPoints[0]"
+    assert list(got) == list(CONTROL_POINTS)
+    assert got.locations[CONTROL_POINTS[0]] == "markups[1].controlPoints[0]"
 
 
 def test_paper_pairs_are_read_through_the_mapping():
     """front = superior, back = inferior, the paper's left = the patient's right (PAPER_NAMES)."""
     initial, final = read_point_pairs(PAPER1)
-    assert set(initial) == set(LANDMARKS) == set(final)
+    assert set(initial) == set(CONTROL_POINTS) == set(final)
     np.testing.assert_array_equal(initial["endplate_superior_center"], [61.5, 100.3, 9.773])   # "front of end plate"
     np.testing.assert_array_equal(final["left_pedicle_inferior"], [112.9, 76.933, 35.16])      # "back of right pedicle"
     np.testing.assert_array_equal(initial["right_pedicle_superior"], [60.47, 143.5, 30.46])    # "front of left pedicle"
@@ -163,7 +163,7 @@ def test_paper_names_in_a_markups_file_and_no_mix(tmp_path):
     assert got.locations["right_pedicle_inferior"] == "markups[0].controlPoints[1]"
     mixed = _write(tmp_path / "mixed.csv", "landmark,x,y,z\nendplate_center_front,1,2,3\n"
                                            "endplate_superior_center,4,5,6\n")
-    with pytest.raises(LandmarkFileError) as err:
+    with pytest.raises(ControlPointFileError) as err:
         read_points(mixed)
     assert "mixed.csv, row 2" in str(err.value) and "one naming scheme" in str(err.value)
 
@@ -198,7 +198,7 @@ CSV_CASES = [
 @pytest.mark.parametrize("text,needles", CSV_CASES)
 def test_csv_errors_name_file_row_value(tmp_path, text, needles):
     path = _write(tmp_path / "bad.csv", text)
-    with pytest.raises(LandmarkFileError) as err:
+    with pytest.raises(ControlPointFileError) as err:
         read_points(path)
     msg = str(err.value)
     assert str(path) in msg and err.value.path == str(path)
@@ -207,7 +207,7 @@ def test_csv_errors_name_file_row_value(tmp_path, text, needles):
 
 
 def test_paired_file_needs_prefix():
-    with pytest.raises(LandmarkFileError, match="read_point_pairs"):
+    with pytest.raises(ControlPointFileError, match="read_point_pairs"):
         read_points(PAPER1)
 
 
@@ -237,7 +237,7 @@ JSON_CASES = [
 @pytest.mark.parametrize("text,needles", JSON_CASES)
 def test_markups_errors_name_file_point_value(tmp_path, text, needles):
     path = _write(tmp_path / "bad.mrk.json", text)
-    with pytest.raises(LandmarkFileError) as err:
+    with pytest.raises(ControlPointFileError) as err:
         read_points(path)
     msg = str(err.value)
     assert str(path) in msg
@@ -246,16 +246,16 @@ def test_markups_errors_name_file_point_value(tmp_path, text, needles):
 
 
 def test_missing_file_and_unknown_type(tmp_path):
-    with pytest.raises(LandmarkFileError, match="file not found"):
+    with pytest.raises(ControlPointFileError, match="file not found"):
         read_points(tmp_path / "nope.csv")
-    with pytest.raises(LandmarkFileError, match="unknown landmark file type"):
+    with pytest.raises(ControlPointFileError, match="unknown landmark file type"):
         read_points(_write(tmp_path / "p.txt", "landmark,x,y,z\n"))
 
 
 def test_error_hierarchy():
-    assert issubclass(LandmarkFileError, ControlPointError) and issubclass(ControlPointError, ValueError)
+    assert issubclass(ControlPointFileError, ControlPointError) and issubclass(ControlPointError, ValueError)
     from vertebraflow.personalisation import kriging
-    assert kriging.ControlPointError is ControlPointError and kriging.LANDMARKS == LANDMARKS
+    assert kriging.ControlPointError is ControlPointError and kriging.CONTROL_POINTS == CONTROL_POINTS
 
 
 def test_writers_refuse_bad_points(tmp_path):
@@ -279,7 +279,7 @@ def test_a_huge_markups_file_is_refused_unread_with_a_short_message(tmp_path):
     path.write_text('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "A", "position": ['
                     + "1, " * n + '1]}]}]}')
     assert path.stat().st_size > MAX_FILE_BYTES
-    with pytest.raises(LandmarkFileError) as err:
+    with pytest.raises(ControlPointFileError) as err:
         read_points(path)
     msg = str(err.value)
     assert len(msg) < 300 and "huge.mrk.json" in msg and "larger than" in msg, msg[:500]
@@ -290,7 +290,7 @@ def test_a_long_position_under_the_limit_gives_a_short_message(tmp_path):
     path.write_text('{"markups": [{"type": "Fiducial", "controlPoints": [{"label": "' + "L" * 100_000
                     + '", "position": [' + "1, " * 500_000 + '1]}]}]}')
     assert path.stat().st_size < MAX_FILE_BYTES
-    with pytest.raises(LandmarkFileError) as err:
+    with pytest.raises(ControlPointFileError) as err:
         read_points(path)
     msg = str(err.value)
     assert len(msg) < 400 and "long.mrk.json, markups[0].controlPoints[0]" in msg and "[1, 1, 1" in msg, msg[:600]
@@ -299,7 +299,7 @@ def test_a_long_position_under_the_limit_gives_a_short_message(tmp_path):
 def test_deeply_nested_json_is_refused(tmp_path):
     """Before: RecursionError (not a domain error, no file named)."""
     path = _write(tmp_path / "deep.mrk.json", '{"markups": ' + "[" * 100_000 + "]" * 100_000 + "}")
-    with pytest.raises(LandmarkFileError) as err:
+    with pytest.raises(ControlPointFileError) as err:
         read_points(path)
     assert "deep.mrk.json" in str(err.value) and f"at most {MAX_JSON_DEPTH} deep" in str(err.value)
     ok = _write(tmp_path / "brackets.mrk.json", json.dumps(_markups({"[[[[[[[[[[[[": [1.0, 2, 3]})))
@@ -308,11 +308,11 @@ def test_deeply_nested_json_is_refused(tmp_path):
 
 def test_too_many_points_are_refused(tmp_path):
     rows = "".join(f"p{i},{i},0,0\n" for i in range(1001))
-    with pytest.raises(LandmarkFileError, match="1001 points; at most 1000"):
+    with pytest.raises(ControlPointFileError, match="1001 points; at most 1000"):
         read_points(_write(tmp_path / "many.csv", "landmark,x,y,z\n" + rows))
 
 
 def test_extended_names_round_trip(tmp_path):
-    pts = {n: np.array([i, 2.0 * i, -i]) for i, n in enumerate(LANDMARKS + EXTENDED)}
+    pts = {n: np.array([i, 2.0 * i, -i]) for i, n in enumerate(CONTROL_POINTS + EXTENDED)}
     write_csv(tmp_path / "all.csv", pts)
-    assert list(read_points(tmp_path / "all.csv")) == list(LANDMARKS + EXTENDED)
+    assert list(read_points(tmp_path / "all.csv")) == list(CONTROL_POINTS + EXTENDED)

@@ -20,8 +20,8 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from vertebraflow.meshing import marching_cubes as surface
-from vertebraflow.io.control_points import EXTENDED, LANDMARKS
-from vertebraflow.personalisation.control_points import LandmarkError, detect_control_points
+from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS
+from vertebraflow.personalisation.control_points import DetectionError, detect_control_points
 
 from conftest import LUMBAR_LABELS as LABELS
 from oracles import point_to_surface_distance
@@ -159,7 +159,7 @@ def check_anatomy(pts, level, pedicle_range=(10.0, 20.0)):
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_names_and_values(levels, level):
     pts = levels[level][2]
-    assert list(pts) == list(LANDMARKS) + list(EXTENDED)
+    assert list(pts) == list(CONTROL_POINTS) + list(EXTENDED)
     for name, p in pts.items():
         assert isinstance(p, np.ndarray) and p.shape == (3,) and np.all(np.isfinite(p)), name
 
@@ -261,13 +261,13 @@ def test_surface_computed_when_not_given(fine_levels):
 def test_six_only_when_asked(fine_levels):
     mask, surf, pts, _ = fine_levels["L2"]
     six = detect_control_points(mask, surf, extended=False)
-    assert list(six) == list(LANDMARKS)
-    for n in LANDMARKS:
+    assert list(six) == list(CONTROL_POINTS)
+    for n in CONTROL_POINTS:
         np.testing.assert_array_equal(six[n], pts[n])
 
 
 # ----------------------------------------------------------------------------- variants
-SWAP = {n: n.replace("left", "@").replace("right", "left").replace("@", "right") for n in LANDMARKS + EXTENDED}
+SWAP = {n: n.replace("left", "@").replace("right", "left").replace("@", "right") for n in CONTROL_POINTS + EXTENDED}
 
 
 @pytest.mark.parametrize("level", ["L1", "L3", "L5"])
@@ -364,7 +364,7 @@ def test_no_canal_or_empty_mask_raise(fine_levels):
     body_only = sitk.GetImageFromArray(a)
     body_only.CopyInformation(mask)
     assert yy.max() > pts["endplate_superior_center"][1] + 40.0
-    with pytest.raises(LandmarkError, match="canal"):
+    with pytest.raises(DetectionError, match="canal"):
         detect_control_points(body_only)
-    with pytest.raises(LandmarkError, match="empty"):
+    with pytest.raises(DetectionError, match="empty"):
         detect_control_points(sitk.Image(20, 20, 20, sitk.sitkUInt8))
