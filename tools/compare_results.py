@@ -2,8 +2,7 @@
 
 Meshes, masks, FE files, pictures and viewers must be byte-identical. Tables
 (``.tsv``) and sidecars (``.json``) are compared with every ``seconds*`` or ``*seconds`` column or
-key removed, since timings differ between any two runs, and their columns
-taken by name (a table whose columns were regrouped holds the same values). Logs, benchmark files and
+key removed, since timings differ between any two runs. Logs, benchmark files and
 Snakemake's own bookkeeping are skipped.
 
 Usage: ``python tools/compare_results.py OLD NEW``; exits 1 and lists what differs.
@@ -40,9 +39,8 @@ def _content(path: Path) -> str:
         rows = list(csv.reader(io.StringIO(path.read_text()), delimiter="\t"))
         if not rows:
             return ""
-        # columns by name: a table whose columns were regrouped holds the same values
-        keep = sorted((name, i) for i, name in enumerate(rows[0]) if not _timing(name))
-        return "\n".join("\t".join(r[i] for _, i in keep if i < len(r)) for r in rows)
+        keep = [i for i, name in enumerate(rows[0]) if not _timing(name)]
+        return "\n".join("\t".join(r[i] for i in keep if i < len(r)) for r in rows)
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

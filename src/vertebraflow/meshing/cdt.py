@@ -52,9 +52,11 @@ REMESH_ITERATIONS = 3
 REMESH_ITERATIONS_FINE = 10
 #: Crease angle (deg) the remesh preserves: the Poisson surface has no true creases.
 FEATURE_DEG = 60.0
-#: This stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``cdt.json``).
-TABLE_FIELDS = (("cdt_faces", "faces"), ("cdt_vertices", "vertices"), ("cdt_tetrahedra", "tetrahedra"),
-                ("cdt_seconds", "seconds_total"), ("cdt_volume_mm3", "volume_mm3"),
+#: This stage's columns of the cohort table ``mesh_comparison.tsv``, (column, key of ``cdt.json``):
+#: those of the paper's Table 1, and the checks.
+TABLE1_FIELDS = (("cdt_faces", "faces"), ("cdt_vertices", "vertices"), ("cdt_tetrahedra", "tetrahedra"),
+                 ("cdt_seconds", "seconds_total"))
+TABLE_FIELDS = (("cdt_volume_mm3", "volume_mm3"), ("mask_volume_mm3", "mask_volume_mm3"),
                 ("cdt_min_dihedral_deg", "min_dihedral_deg"), ("cdt_p1_dihedral_deg", "p1_dihedral_deg"),
                 ("cdt_inverted_tets", "inverted"))
 

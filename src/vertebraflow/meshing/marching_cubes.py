@@ -41,9 +41,10 @@ DEFAULT_PASSBAND = 0.02
 #: (filled) before contouring: windowed-sinc smoothing shrinks a speck of a few voxels
 #: to (almost) a point, leaving zero-area triangles with undefined normals.
 DEFAULT_MIN_COMPONENT_VOXELS = 10
-#: This stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``mc.json``).
-TABLE_FIELDS = (("mc_faces", "faces"), ("mc_vertices", "vertices"), ("mc_seconds", "seconds"),
-                ("mc_volume_mm3", "volume_mm3"), ("mask_volume_mm3", "mask_volume_mm3"))
+#: This stage's columns of the cohort table ``mesh_comparison.tsv``, (column, key of ``mc.json``):
+#: those of the paper's Table 1, and the checks.
+TABLE1_FIELDS = (("mc_faces", "faces"), ("mc_vertices", "vertices"), ("mc_seconds", "seconds"))
+TABLE_FIELDS = (("mc_volume_mm3", "volume_mm3"),)
 
 
 def enable_vtk_threads(threads=True) -> str:

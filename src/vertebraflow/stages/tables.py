@@ -13,9 +13,10 @@ from vertebraflow.segmentation import vertebra
 from vertebraflow.segmentation.quality import quality_text
 from vertebraflow.stages.standard import COMPARISON_FIELDS
 
-#: ``mesh_comparison.tsv`` (the paper's Table 1 and its checks): (sidecar, its fields), in column order.
-MESH_TABLE = (("geometry", dicom.TABLE_FIELDS), ("mc", marching_cubes.TABLE_FIELDS), ("cdt", cdt.TABLE_FIELDS),
-              ("comparison", COMPARISON_FIELDS), ("decimated", decimate.TABLE_FIELDS))
+#: ``mesh_comparison.tsv``, (sidecar, its fields) in column order: the paper's Table 1, then the checks.
+MESH_TABLE = (("geometry", dicom.TABLE_FIELDS), ("mc", marching_cubes.TABLE1_FIELDS), ("cdt", cdt.TABLE1_FIELDS),
+              ("mc", marching_cubes.TABLE_FIELDS), ("cdt", cdt.TABLE_FIELDS), ("comparison", COMPARISON_FIELDS),
+              ("decimated", decimate.TABLE_FIELDS))
 #: ``segmentation.tsv``: one row per vertebra.
 SEGMENTATION_TABLE = (("segmentation", vertebra.TABLE_FIELDS),)
 
@@ -28,12 +29,11 @@ def table_rows(levels, sidecars, layout, quality_from):
     """One row per level: ``level``, the declared fields of each sidecar, ``quality``.
 
     ``sidecars`` maps a sidecar name to its files (one per level, in ``levels`` order);
-    ``quality`` joins the ``quality_flags`` of the sidecars named in ``quality_from``.
+    ``quality`` joins the ``quality_flags`` of the sidecars named in ``quality_from`` (a list).
     """
     rows = []
     for i, level in enumerate(levels):
-        loaded = {name: io.read_json(sidecars[name][i]) for name, _ in layout}
-        loaded |= {name: io.read_json(sidecars[name][i]) for name in quality_from if name not in loaded}
+        loaded = {name: io.read_json(sidecars[name][i]) for name in dict.fromkeys([n for n, _ in layout] + quality_from)}
         row = {"level": level}
         for name, fields in layout:
             for column, key, *default in fields:
@@ -51,5 +51,5 @@ def tables(levels, sidecars, mesh_comparison, segmentation):
     """
     import pandas as pd  # lazily: the per-subject jobs do without its import time
 
-    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, MESH_TABLE, ("segmentation", "mc"))), mesh_comparison)
-    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, SEGMENTATION_TABLE, ("segmentation",))), segmentation)
+    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, MESH_TABLE, ["segmentation", "mc"])), mesh_comparison)
+    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, SEGMENTATION_TABLE, ["segmentation"])), segmentation)
