@@ -68,7 +68,7 @@ def all_or_none(*paths):
         yield
     except BaseException:
         for p in paths:
-            with contextlib.suppress(FileNotFoundError):
+            with contextlib.suppress(OSError):  # absent, or the folder is read-only: keep the first error
                 os.unlink(p)
         raise
 
