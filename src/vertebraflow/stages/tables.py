@@ -7,18 +7,25 @@ new summary column is added in one place, next to the code that computes it.
 from __future__ import annotations
 
 from vertebraflow import io
-from vertebraflow.io import dicom
-from vertebraflow.meshing import cdt, decimate, marching_cubes
-from vertebraflow.segmentation import vertebra
-from vertebraflow.segmentation.quality import quality_text
-from vertebraflow.stages.standard import COMPARISON_FIELDS
 
-#: ``mesh_comparison.tsv``, (sidecar, its fields) in column order: the paper's Table 1, then the checks.
-MESH_TABLE = (("geometry", dicom.TABLE_FIELDS), ("mc", marching_cubes.TABLE1_FIELDS), ("cdt", cdt.TABLE1_FIELDS),
-              ("mc", marching_cubes.TABLE_FIELDS), ("cdt", cdt.TABLE_FIELDS), ("comparison", COMPARISON_FIELDS),
-              ("decimated", decimate.TABLE_FIELDS))
-#: ``segmentation.tsv``: one row per vertebra.
-SEGMENTATION_TABLE = (("segmentation", vertebra.TABLE_FIELDS),)
+
+def mesh_table():
+    """``mesh_comparison.tsv``, (sidecar, its fields) in column order: the paper's Table 1, then the checks."""
+    # imported here, not at the top: every rule script imports vertebraflow.stages
+    from vertebraflow.io import dicom
+    from vertebraflow.meshing import cdt, decimate, marching_cubes
+    from vertebraflow.stages.standard import COMPARISON_FIELDS
+
+    return (("geometry", dicom.TABLE_FIELDS), ("mc", marching_cubes.TABLE1_FIELDS), ("cdt", cdt.TABLE1_FIELDS),
+            ("mc", marching_cubes.TABLE_FIELDS), ("cdt", cdt.TABLE_FIELDS), ("comparison", COMPARISON_FIELDS),
+            ("decimated", decimate.TABLE_FIELDS))
+
+
+def segmentation_table():
+    """``segmentation.tsv``: one row per vertebra."""
+    from vertebraflow.segmentation import vertebra
+
+    return (("segmentation", vertebra.TABLE_FIELDS),)
 
 
 def _cell(value):
@@ -31,6 +38,8 @@ def table_rows(levels, sidecars, layout, quality_from):
     ``sidecars`` maps a sidecar name to its files (one per level, in ``levels`` order);
     ``quality`` joins the ``quality_flags`` of the sidecars named in ``quality_from`` (a list).
     """
+    from vertebraflow.segmentation.quality import quality_text
+
     rows = []
     for i, level in enumerate(levels):
         loaded = {name: io.read_json(sidecars[name][i]) for name in dict.fromkeys([n for n, _ in layout] + quality_from)}
@@ -51,5 +60,5 @@ def tables(levels, sidecars, mesh_comparison, segmentation):
     """
     import pandas as pd  # lazily: the per-subject jobs do without its import time
 
-    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, MESH_TABLE, ["segmentation", "mc"])), mesh_comparison)
-    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, SEGMENTATION_TABLE, ["segmentation"])), segmentation)
+    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, mesh_table(), ["segmentation", "mc"])), mesh_comparison)
+    io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, segmentation_table(), ["segmentation"])), segmentation)
