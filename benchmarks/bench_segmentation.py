@@ -25,7 +25,7 @@ import SimpleITK as sitk  # noqa: E402
 
 from ct_variants import label_box, neighbour_fraction, osteoporotic, water_bath, write_series  # noqa: E402
 from vertebraflow.geometry import mesh  # noqa: E402
-from vertebraflow.meshing import marching_cubes as surface
+from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.io.dicom import read_series  # noqa: E402
 from vertebraflow.segmentation import crop_to_box, crop_to_label, dice_against_label, segment_vertebra  # noqa: E402
 from vertebraflow.segmentation.quality import quality_text, surface_flags  # noqa: E402

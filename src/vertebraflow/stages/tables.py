@@ -1,8 +1,9 @@
 """The cohort tables, assembled from the columns each stage declares beside its algorithm.
 
 A stage's sidecar JSON (``mc.json``, ``cdt.json`` ...) holds its summary; the stage's
-module declares which of its keys are cohort-table columns (``TABLE_FIELDS``), so a
-new summary column is added in one place, next to the code that computes it.
+module declares which of its keys are cohort-table columns (``TABLE_FIELDS``; the
+paper's Table 1 columns apart, ``TABLE1_FIELDS``, so they come first), so a new summary
+column is added in one place, next to the code that computes it.
 """
 from __future__ import annotations
 
