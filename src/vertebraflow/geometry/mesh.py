@@ -114,6 +114,26 @@ def self_intersections(vertices, faces) -> int:
     return int(np.asarray(ms.current_mesh().face_selection_array()).sum())
 
 
+def enclosed(points, vertices, faces):
+    """Which points lie inside a closed surface: VTK's ray-parity test (``vtkSelectEnclosedPoints``)."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkPolyData
+    from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
+
+    pts = vtkPoints()
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True))
+    pd = vtkPolyData()
+    pd.SetPoints(pts)
+    sel = vtkSelectEnclosedPoints()
+    sel.SetInputData(pd)
+    sel.SetSurfaceData(to_polydata(vertices, faces))
+    sel.SetCheckSurface(False)
+    sel.SetTolerance(1e-6)
+    sel.Update()
+    return vtk_to_numpy(sel.GetOutput().GetPointData().GetArray("SelectedPoints")).astype(bool)
+
+
 def is_closed_manifold(vertices, faces) -> bool:
     """Watertight, edge- and vertex-manifold, consistently oriented."""
     t = topology(vertices, faces)

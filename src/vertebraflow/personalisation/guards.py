@@ -139,7 +139,7 @@ def interpenetration_depth(mesh_a, mesh_b):
     VTK's ray-parity test (``vtkSelectEnclosedPoints``, ~70 us per point, so only on
     them).  Both surfaces must be closed and outward oriented.
     """
-    from vertebraflow.geometry.mesh import vertex_normals
+    from vertebraflow.geometry.mesh import enclosed, vertex_normals
     from .surface_distance import TriangleSurface
 
     depth = 0.0
@@ -153,28 +153,7 @@ def interpenetration_depth(mesh_a, mesh_b):
         signed = TriangleSurface(vb, fb, exact=False).signed_depth(cand, vertex_normals(vb, fb))
         inside = signed < 0
         if inside.any():
-            sure = _enclosed(cand[inside], vb, fb)
+            sure = enclosed(cand[inside], vb, fb)
             if sure.any():
                 depth = max(depth, float(-signed[inside][sure].min()))
     return depth
-
-
-def _enclosed(points, vertices, faces):
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkPolyData
-    from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
-
-    from vertebraflow.geometry.mesh import to_polydata
-
-    pts = vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True))
-    pd = vtkPolyData()
-    pd.SetPoints(pts)
-    sel = vtkSelectEnclosedPoints()
-    sel.SetInputData(pd)
-    sel.SetSurfaceData(to_polydata(vertices, faces))
-    sel.SetCheckSurface(False)
-    sel.SetTolerance(1e-6)
-    sel.Update()
-    return vtk_to_numpy(sel.GetOutput().GetPointData().GetArray("SelectedPoints")).astype(bool)

@@ -92,12 +92,6 @@ def disc_frame(upper_points, upper_surface, lower_points, lower_surface):
     return origin, np.column_stack([e1, e2, a]), {"upper": up, "lower": lo}
 
 
-def _enclosed(points, surface):
-    from vertebraflow.personalisation.guards import _enclosed as enclosed
-
-    return enclosed(points, surface.vertices, surface.faces)
-
-
 def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quality=1.5):
     """The disc between two vertebrae -> dict ``nodes``, ``tets``, ``surface`` (vertices,
     faces) and ``stats``.
@@ -111,7 +105,7 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
     from vertebraflow.meshing.errors import MeshingError
     from vertebraflow.meshing.tetmesh import tetrahedralize
     from vertebraflow.geometry.tets import tet_quality
-    from vertebraflow.geometry.mesh import is_closed_manifold, signed_volume, surface_area
+    from vertebraflow.geometry.mesh import enclosed, is_closed_manifold, signed_volume, surface_area
 
     name = pair_name(upper["level"], lower["level"])
     try:
@@ -158,7 +152,7 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
         nodes, tets = tetrahedralize(sv, faces, quality=quality)
     except MeshingError as exc:
         raise DiscError(f"disc {name}: {exc}") from None
-    inside = {s.name: int(_enclosed(nodes, s).sum()) for s in ups + los}
+    inside = {s.name: int(enclosed(nodes, s.vertices, s.faces).sum()) for s in ups + los}
     if any(inside.values()):
         raise DiscError(f"disc {name}: nodes inside the bone {inside}; try a larger spine.disc.gap_mm")
     q = tet_quality(nodes, tets)
