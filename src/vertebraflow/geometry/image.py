@@ -66,10 +66,9 @@ def index_range_of_box(image, box_lps_mm):
     """
     box = np.asarray(box_lps_mm, dtype=np.float64).ravel()
     lo_mm, hi_mm = box[0::2], box[1::2]
-    origin, spacing, direction = grid(image)
     corners = np.array([[x, y, z] for x in (lo_mm[0], hi_mm[0])
                         for y in (lo_mm[1], hi_mm[1]) for z in (lo_mm[2], hi_mm[2])])
-    cidx = np.linalg.solve(direction, (corners - origin).T).T / spacing
+    cidx = physical_to_index(image, corners)
     eps = 1e-6
     lo = np.ceil(cidx.min(axis=0) - eps).astype(int)
     hi = np.floor(cidx.max(axis=0) + eps).astype(int)
