@@ -39,6 +39,12 @@ from vertebraflow import stages
 from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
 from vertebraflow.meshing.marching_cubes import mask_voxel_volume  # noqa: E402
 
+import yaml  # noqa: E402
+
+#: The config's cdt values the settings below do not change (the schema's defaults).
+_SCHEMA = yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
+CONFIGURED = {k: _SCHEMA["properties"]["cdt"]["properties"][k]["default"] for k in ("edge_length_mm", "quality", "engine")}
+
 SETTINGS = {
     # build_cdt's defaults: 1.2 mm target edge, Poisson depth from it (7 on a lumbar
     # vertebra at any grid), point weight 10 at 1 mm and 100 at 0.5 mm, 2 solver
@@ -84,8 +90,8 @@ def run(mask, kwargs, repeat):
     runs, last = [], None
     for _ in range(repeat):
         c0 = time.process_time()
-        last = cdt.build_cdt(mask, **kwargs)
-        runs.append({**last["stats"], "cpu": time.process_time() - c0})
+        last = cdt.build_cdt(mask, cdt.CDTParams(**(CONFIGURED | kwargs)))
+        runs.append({**last.stats, "cpu": time.process_time() - c0})
     return {k: statistics.median(r[k] for r in runs) for k in STEPS}, last
 
 
@@ -117,8 +123,8 @@ def main(argv=None):
             voxel_volume = mask_voxel_volume(mask)
             for name in a.settings:
                 med, r = run(mask, SETTINGS[name], a.repeat)
-                st = r["stats"]
-                h = mesh.hausdorff((r["surface_vertices"], r["surface_faces"]), mc)
+                st = r.stats
+                h = mesh.hausdorff((r.surface_vertices, r.surface_faces), mc)
                 print(f"{level:5} {g:4.2g} {name:11} {st['poisson_depth']:5d} {st['points']:6d} {st['plc_faces']:6d} "
                       f"{st['tetrahedra']:7d} "
                       + " ".join(f"{med[k]:5.2f}" for k in STEPS)

@@ -36,6 +36,7 @@ sys.path.insert(0, str(REPO / "src"))
 sys.path.insert(0, str(REPO / "tests"))
 
 from vertebraflow.meshing import decimate as dec  # noqa: E402
+from conftest import schema_default  # noqa: E402
 from vertebraflow import io  # noqa: E402
 from vertebraflow.geometry import mesh
 
@@ -61,14 +62,14 @@ def load():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--target", type=int, default=dec.DEFAULT_TARGET_VERTICES)
+    ap.add_argument("--target", type=int, default=schema_default("decimate", "target_vertices"))
     ap.add_argument("--ply", nargs="*", type=Path, default=[])
     a = ap.parse_args(argv)
     inputs = [("L3 0.5 mm (test l3_fine)", l3_fine())] + [(p.parent.name + "/" + p.name, io.read_ply(p)) for p in a.ply]
     paths = (
-        ("fast-simpl + meshlab", lambda v, f: dec.decimate(v, f, a.target, return_info=True)),
-        ("vtk pro + meshlab", lambda v, f: dec.decimate(v, f, a.target, pre_decimate="vtk", return_info=True)),
-        ("meshlab only", lambda v, f: dec.decimate(v, f, a.target, pre_decimate=False, return_info=True)),
+        ("fast-simpl + meshlab", lambda v, f: dec.decimate_with_info(v, f, a.target)),
+        ("vtk pro + meshlab", lambda v, f: dec.decimate_with_info(v, f, a.target, pre_decimate="vtk")),
+        ("meshlab only", lambda v, f: dec.decimate_with_info(v, f, a.target, pre_decimate=False)),
         ("fast-simpl alone", lambda v, f: (*fast_simplification_alone(v, f, target_faces[id(f)]), {"attempt": "bare"})),
     )
     # the same Euler face target decimate() uses, computed outside the timed runs

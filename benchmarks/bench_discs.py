@@ -34,6 +34,10 @@ from vertebraflow.geometry.tets import boundary_surface  # noqa: E402
 from vertebraflow.spine.discs import build_discs  # noqa: E402
 from vertebraflow.io.control_points import read_points  # noqa: E402
 from oracles import point_to_surface_distance  # noqa: E402
+from conftest import schema_default  # noqa: E402
+
+#: The workflow's disc values (config spine.disc).
+DISC = {k: schema_default("spine", "disc", k) for k in ("gap_mm", "edge_length_mm", "inset_mm")}
 
 COLUMNS = ["spine", "disc", "status", "seconds", "tetrahedra", "min_dihedral_deg", "p1_tet_min_dihedral_deg",
            "volume_mm3", "outline_area_mm2", "centre_height_mm", "mean_height_mm", "min_height_mm", "max_height_mm",
@@ -57,7 +61,7 @@ def plate_distances(disc, upper, lower):
 
 
 def run(name, spine):
-    discs, rows = build_discs(spine)
+    discs, rows = build_discs(spine, **DISC)
     out = []
     for row in rows:
         r = {"spine": name, **{k: row.get(k, "") for k in COLUMNS if k != "spine"}}

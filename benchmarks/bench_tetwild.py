@@ -44,8 +44,9 @@ def plc(mask_path, edge_mm):
     points, normals = cdt.contour_point_cloud(m)
     depth = cdt.auto_poisson_depth(points, edge_mm)
     weight = 10.0 if max(m.GetSpacing()) > 0.75 else 100.0
-    return cdt.surface_from_point_cloud(points, normals, poisson_depth=depth, edge_length_mm=edge_mm,
-                                        point_weight=weight, remesh_iterations=3)
+    s = cdt.surface_from_point_cloud(points, normals, cdt.SurfaceParams(poisson_depth=depth, edge_length_mm=edge_mm,
+                                                                        point_weight=weight, remesh_iterations=3))
+    return s.vertices, s.faces
 
 
 def measure(engine, sv, sf, tetwild_mm):

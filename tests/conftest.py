@@ -1,6 +1,7 @@
 """Shared fixtures: paths of the bundled real CT and a one-time full workflow run."""
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import subprocess
@@ -8,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
@@ -106,3 +108,18 @@ def workflow_run(tmp_path_factory):
     wd = make_workdir(tmp_path_factory.mktemp("run"))
     snakemake(wd)
     return wd
+
+
+@functools.cache
+def _config_schema():
+    return yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
+
+
+def schema_default(*keys):
+    """The config schema's default at a key path, e.g. ``schema_default("cdt", "edge_length_mm")``:
+    the one place a configured value's default is written, for tests that call the
+    algorithms directly with the workflow's values."""
+    node = _config_schema()
+    for key in keys:
+        node = node["properties"][key]
+    return node["default"]

@@ -19,6 +19,8 @@ from vertebraflow.geometry import mesh
 from vertebraflow.geometry.tets import boundary_faces, boundary_surface, dihedral_angles, orient_tets, tet_quality, tet_volumes
 from vertebraflow.meshing import tetmesh
 
+from conftest import schema_default
+
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 L3 = 29
 
@@ -114,22 +116,28 @@ def reference_surface(mask):
 
 
 # ----------------------------------------------------------------------------- fixtures
+def configured_cdt(mask):
+    """build_cdt with the config's cdt values and its automatic Poisson depth."""
+    return cdt.build_cdt(mask, cdt.CDTParams(**{k: schema_default("cdt", k) for k in ("edge_length_mm", "quality",
+                                                                                      "engine")}))
+
+
 @pytest.fixture(scope="module")
 def cyl():
     m, centre = cylinder_mask()
-    return m, centre, cdt.build_cdt(m)
+    return m, centre, configured_cdt(m)
 
 
 @pytest.fixture(scope="module")
 def l3_fine():
     m = label_mask(spacing=0.5)
-    return m, cdt.build_cdt(m)
+    return m, configured_cdt(m)
 
 
 @pytest.fixture(scope="module")
 def l3_coarse():
     m = label_mask(spacing=1.0)
-    return m, cdt.build_cdt(m)
+    return m, configured_cdt(m)
 
 
 # ----------------------------------------------------------------------------- 1. cloud
@@ -217,9 +225,9 @@ def test_empty_mask_raises():
 # ----------------------------------------------------------------------------- 2-5 on the cylinder
 def test_cylinder_surface_and_tets(cyl):
     m, centre, r = cyl
-    sv, sf = r["surface_vertices"], r["surface_faces"]
+    sv, sf = r.surface_vertices, r.surface_faces
     assert mesh.is_closed_manifold(sv, sf)
-    nodes, tets = r["nodes"], r["tets"]
+    nodes, tets = r.nodes, r.tets
     q = tet_quality(nodes, tets)
     assert q["inverted"] == 0 and np.all(tet_volumes(nodes, tets) > 0)
     assert q["volume_mm3"] == pytest.approx(mesh.signed_volume(sv, sf), rel=1e-6)
@@ -234,12 +242,12 @@ def test_cylinder_surface_and_tets(cyl):
 # ----------------------------------------------------------------------------- L3 at 0.5 mm
 def test_l3_surface_closed_and_tets_valid(l3_fine):
     m, r = l3_fine
-    st = r["stats"]
-    sv, sf = r["surface_vertices"], r["surface_faces"]
+    st = r.stats
+    sv, sf = r.surface_vertices, r.surface_faces
     assert mesh.is_closed_manifold(sv, sf)
     t = mesh.topology(sv, sf)
     assert t["components"] == 1
-    q = tet_quality(r["nodes"], r["tets"])
+    q = tet_quality(r.nodes, r.tets)
     assert q["inverted"] == 0 == st["inverted"]
     assert q["volume_mm3"] == pytest.approx(mesh.signed_volume(sv, sf), rel=1e-6)
     assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
@@ -255,11 +263,11 @@ def test_l3_surface_closed_and_tets_valid(l3_fine):
 def test_l3_boundary_matches_plc_volume_and_reference_surface(l3_fine):
     m, r = l3_fine
     # the PLC given to TetGen: closed, and the tets fill exactly its volume
-    pv, pf = r["plc_vertices"], r["plc_faces"]
+    pv, pf = r.plc_vertices, r.plc_faces
     assert mesh.is_closed_manifold(pv, pf)
-    vol = tet_volumes(r["nodes"], r["tets"]).sum()
+    vol = tet_volumes(r.nodes, r.tets).sum()
     assert vol == pytest.approx(mesh.signed_volume(pv, pf), rel=1e-6)
-    h = mesh.hausdorff((r["surface_vertices"], r["surface_faces"]), reference_surface(m))
+    h = mesh.hausdorff((r.surface_vertices, r.surface_faces), reference_surface(m))
     assert h["max"] < 1.0
     assert h["mean"] < 0.1
 
@@ -271,34 +279,34 @@ def test_vtu_roundtrip(l3_fine, tmp_path):
 
     _, r = l3_fine
     # written as the cdt stage writes cdt.vtu and cdt_surface.ply (stages.standard.cdt)
-    write_vtu(tmp_path / "cdt.vtu", r["nodes"], r["tets"])
-    write_ply(tmp_path / "cdt_surface.ply", r["surface_vertices"], r["surface_faces"],
-              normals=mesh.vertex_normals(r["surface_vertices"], r["surface_faces"]))
+    write_vtu(tmp_path / "cdt.vtu", r.nodes, r.tets)
+    write_ply(tmp_path / "cdt_surface.ply", r.surface_vertices, r.surface_faces,
+              normals=mesh.vertex_normals(r.surface_vertices, r.surface_faces))
     got = meshio.read(tmp_path / "cdt.vtu")
-    np.testing.assert_array_equal(got.cells_dict["tetra"], r["tets"])
-    np.testing.assert_allclose(got.points, r["nodes"], rtol=0, atol=0)
+    np.testing.assert_array_equal(got.cells_dict["tetra"], r.tets)
+    np.testing.assert_allclose(got.points, r.nodes, rtol=0, atol=0)
     # orientation kept: every tet read back has the positive volume it was built with
-    np.testing.assert_array_equal(tet_volumes(got.points, got.cells_dict["tetra"]), tet_volumes(r["nodes"], r["tets"]))
+    np.testing.assert_array_equal(tet_volumes(got.points, got.cells_dict["tetra"]), tet_volumes(r.nodes, r.tets))
     v, f = read_ply(tmp_path / "cdt_surface.ply")
-    np.testing.assert_array_equal(f, r["surface_faces"])
-    np.testing.assert_allclose(v, r["surface_vertices"])
+    np.testing.assert_array_equal(f, r.surface_faces)
+    np.testing.assert_allclose(v, r.surface_vertices)
 
 
 def test_l3_1mm_tets_valid_without_slivers(l3_coarse):
     # On the 1 mm staircase cloud a point weight of 100 gave 0.1-0.5 deg slivers
     # (real L3/L5); the grid-dependent default (10 here) keeps them away.
     m, r = l3_coarse
-    st = r["stats"]
+    st = r.stats
     assert st["point_weight"] == 10.0 and st["poisson_depth"] == 7
-    assert mesh.is_closed_manifold(r["surface_vertices"], r["surface_faces"])
-    q = tet_quality(r["nodes"], r["tets"])
+    assert mesh.is_closed_manifold(r.surface_vertices, r.surface_faces)
+    q = tet_quality(r.nodes, r.tets)
     assert q["inverted"] == 0
     assert q["volume_mm3"] == pytest.approx(voxel_volume(m), rel=0.05)
     assert q["min_dihedral_deg"] > 1.0
     assert q["p1_dihedral_deg"] > 10.0 and q["p1_tet_min_dihedral_deg"] > 10.0
     # Only the mean: this smoothed label keeps a one-voxel process tip that depth 7
     # rounds off by ~3.2 mm whatever the point weight (10, 30 or 100)
-    h = mesh.hausdorff((r["surface_vertices"], r["surface_faces"]), reference_surface(m))
+    h = mesh.hausdorff((r.surface_vertices, r.surface_faces), reference_surface(m))
     assert h["mean"] < 0.1  # measured 0.063
 
 
@@ -366,10 +374,10 @@ def test_build_cdt_depth_follows_edge_length_not_voxel(cyl, l3_fine):
     # mask of a ~95 mm vertebra gets depth 7 like a 1 mm one (the voxel's depth 8
     # took ~3x as long for the same tets)
     m, _, r = cyl
-    assert r["stats"]["poisson_depth"] == cdt.auto_poisson_depth(r["points"], 1.2)
-    assert l3_fine[1]["stats"]["poisson_depth"] == 7
+    assert r.stats["poisson_depth"] == cdt.auto_poisson_depth(r.points, 1.2)
+    assert l3_fine[1].stats["poisson_depth"] == 7
     # point weight: 100 on the fine grid (10 smoothed thin processes away), 10 on the
     # cylinder's 1.2 mm slices
-    assert l3_fine[1]["stats"]["point_weight"] == 100.0 and r["stats"]["point_weight"] == 10.0
+    assert l3_fine[1].stats["point_weight"] == 100.0 and r.stats["point_weight"] == 10.0
     # at the automatic depth the short remesh is used; a finer depth gets the long one
-    assert r["stats"]["remesh_iterations"] == 3 == l3_fine[1]["stats"]["remesh_iterations"]
+    assert r.stats["remesh_iterations"] == 3 == l3_fine[1].stats["remesh_iterations"]

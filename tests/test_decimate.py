@@ -87,7 +87,7 @@ def test_target_face_count_is_euler():
 def test_l3_fine_to_500(l3_fine):
     v, f = l3_fine
     t0 = time.perf_counter()
-    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500)
     seconds = time.perf_counter() - t0
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
     err = mesh.hausdorff((v, f), (vd, fd))
@@ -142,7 +142,7 @@ def test_retry_and_failure(monkeypatch, l3_coarse):
         return ["forced"] if len(calls) == 1 else real(*args)
 
     monkeypatch.setattr(dec, "_problems", fail_first)
-    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500)
     assert info["attempt"] == "two-stage quadric" and info["failed_attempts"][0]["problems"] == ["forced"]
     check_decimated(l3_coarse, (vd, fd), 500, genus=1)
 
@@ -177,7 +177,7 @@ def test_l3_fine_falls_back_when_fast_simplification_breaks(monkeypatch, l3_fine
     """A broken fast-simplification result (both sizes) or exception must not leak into the result."""
     v, f = l3_fine
     monkeypatch.setitem(dec._PRE, "fast-simplification", opened(dec._fast_simplify))
-    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500)
     failed = info["failed_attempts"]
     assert [a["attempt"] for a in failed] == ["fast-simplification + quadric", "fast-simplification x4 + quadric"]
     assert failed[0]["stage"] == "fast-simplification" and any("boundary_edges" in p for p in failed[0]["problems"])
@@ -188,7 +188,7 @@ def test_l3_fine_falls_back_when_fast_simplification_breaks(monkeypatch, l3_fine
         raise RuntimeError("fast-simplification failed")
 
     monkeypatch.setitem(dec._PRE, "fast-simplification", broken)
-    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500)
     assert info["attempt"] == "vtk pre-decimation + quadric"
     assert "fast-simplification failed" in info["failed_attempts"][0]["problems"][0]
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
@@ -201,7 +201,7 @@ def test_l3_fine_retries_fast_simplification_larger(monkeypatch, l3_fine):
     broken_small = opened(real)
     monkeypatch.setitem(dec._PRE, "fast-simplification",
                         lambda vv, ff, n: broken_small(vv, ff, n) if n == dec.PRE_DECIMATION_FACES else real(vv, ff, n))
-    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500)
     assert info["attempt"] == "fast-simplification x4 + quadric"
     assert [a["attempt"] for a in info["failed_attempts"]] == ["fast-simplification + quadric"]
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
@@ -215,7 +215,7 @@ def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, 
         raise RuntimeError("vtk failed")
 
     monkeypatch.setitem(dec._PRE, "vtk", broken)
-    vd, fd, info = dec.decimate(v, f, 500, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500)
     assert info["attempt"] == "quadric" and "vtk failed" in info["failed_attempts"][-1]["problems"][0]
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
 
@@ -223,7 +223,7 @@ def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, 
 def test_vtk_first_stage_broken_is_rejected(monkeypatch, l3_fine):
     v, f = l3_fine
     monkeypatch.setitem(dec._PRE, "vtk", opened(dec._pre_decimate))
-    vd, fd, info = dec.decimate(v, f, 500, pre_decimate="vtk", return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500, pre_decimate="vtk")
     assert info["failed_attempts"][0]["attempt"] == "vtk pre-decimation + quadric"
     assert info["attempt"] == "quadric"
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
@@ -233,7 +233,7 @@ def test_vtk_first_stage_broken_is_rejected(monkeypatch, l3_fine):
                                           ("fast-simplification", "fast-simplification + quadric")])
 def test_pre_decimation_choice(l3_fine, pre, attempt):
     v, f = l3_fine
-    vd, fd, info = dec.decimate(v, f, 500, pre_decimate=pre, return_info=True)
+    vd, fd, info = dec.decimate_with_info(v, f, 500, pre_decimate=pre)
     assert info["attempt"] == attempt and not info["failed_attempts"]
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
 
@@ -247,5 +247,5 @@ def test_small_input_skips_pre_decimation(l3_coarse):
     """Below 2 x 4000 faces MeshLab alone is fast: no first stage is tried."""
     v, f = l3_coarse
     assert len(f) < 2 * dec.PRE_DECIMATION_FACES
-    _, _, info = dec.decimate(v, f, 500, return_info=True)
+    _, _, info = dec.decimate_with_info(v, f, 500)
     assert info["attempt"] == "quadric" and not info["failed_attempts"]

@@ -22,11 +22,13 @@ from vertebraflow.geometry.tets import boundary_surface, tet_quality
 from vertebraflow.spine.discs import DiscError, adjacent_pairs, build_disc, build_discs
 from vertebraflow.io.control_points import read_points
 
-from conftest import make_workdir, snakemake
+from conftest import make_workdir, schema_default, snakemake
 from oracles import point_to_surface_distance
 from test_fe_export import read_feb, sorted_rows
 
 LUMBAR = ["L1", "L2", "L3", "L4", "L5"]
+#: The config's disc values (spine.disc): gap, edge length, inset.
+DISC = {k: schema_default("spine", "disc", k) for k in ("gap_mm", "edge_length_mm", "inset_mm")}
 pytestmark = pytest.mark.slow
 
 
@@ -109,7 +111,7 @@ def check_disc(disc, upper, lower):
 @pytest.fixture(scope="module")
 def standard(workflow_run):
     spine = standard_spine(workflow_run)
-    discs, rows = build_discs(spine)
+    discs, rows = build_discs(spine, **DISC)
     return spine, discs, rows
 
 
@@ -148,7 +150,7 @@ def test_scoliosis_demo_discs_stay_out_of_interpenetrating_vertebrae(workflow_ru
                   "surfaces": [io.read_ply(base / "vertebrae" / f"{lv}.ply"),
                                boundary_surface(*io.read_vtu(base / "vertebrae" / f"{lv}.vtu"))]}
              for lv in LUMBAR}
-    discs, rows = build_discs(spine)
+    discs, rows = build_discs(spine, **DISC)
     assert [r["status"] for r in rows] == ["ok"] * 4, rows
     for (upper, lower), disc in discs.items():
         check_disc(disc, spine[upper], spine[lower])
@@ -159,7 +161,7 @@ def test_degenerate_pairs_warn_and_give_no_disc(standard, caplog):
     # a level missing between two vertebrae
     assert adjacent_pairs(["L3", "L1", "L2"]) == [("L1", "L2", None), ("L2", "L3", None)]
     with caplog.at_level(logging.WARNING, logger="vertebraflow"):
-        discs, rows = build_discs({lv: spine[lv] for lv in ("L1", "L3")})
+        discs, rows = build_discs({lv: spine[lv] for lv in ("L1", "L3")}, **DISC)
     assert discs == {} and rows[0]["status"] == "skipped" and "L2 missing" in rows[0]["reason"]
     assert "no disc between L1 and L3" in caplog.text
     # the lower vertebra moved up onto the upper one: end plates overlapping, then too close
@@ -169,10 +171,10 @@ def test_degenerate_pairs_warn_and_give_no_disc(standard, caplog):
         moved = {"points": {k: p + axis / gap * shift for k, p in spine["L2"]["points"].items()},
                  "surfaces": [(v + axis / gap * shift, f) for v, f in spine["L2"]["surfaces"]]}
         with pytest.raises(DiscError, match=r"disc L1_L2: .*" + expected):
-            build_disc({"level": "L1", **spine["L1"]}, {"level": "L2", **moved})
+            build_disc({"level": "L1", **spine["L1"]}, {"level": "L2", **moved}, **DISC)
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger="vertebraflow"):
-            discs, rows = build_discs({"L1": spine["L1"], "L2": moved})
+            discs, rows = build_discs({"L1": spine["L1"], "L2": moved}, **DISC)
         assert discs == {} and rows[0]["status"] == "skipped" and expected in rows[0]["reason"]
         assert "no disc between L1 and L2" in caplog.text
 

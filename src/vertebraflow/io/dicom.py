@@ -41,13 +41,15 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from pydicom.errors import InvalidDicomError
 from pydicom.uid import UID
 
 from vertebraflow.io import dicom_checks as checks
-from vertebraflow.io.dicom_header import HEADER_MAX_BYTES, DicomError, check_codestream_size, read_dataset_bounded, read_header
+from vertebraflow.io.dicom_header import DicomError, read_header
+from vertebraflow.io.dicom_pixels import read_pixels
 from vertebraflow.io.dicom_stack import MAX_TILT_DEG, TILT_METHOD, check_stack, correct_tilt as shear_correct, resample_uniform
 
 __all__ = ["DicomError", "read_series", "resample_uniform", "MAX_TILT_DEG"]
@@ -102,43 +104,15 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
     DicomError
         For every series that would need guessing (see module docstring).
     """
-    import SimpleITK as sitk
+    import SimpleITK as sitk   # lazy: stages.tables imports this module for its columns only
 
     folder = Path(folder)
     headers = _scan(folder, max_slice_mb)
     uid, files = _select_series(folder, headers, series_uid, keep_description)
-    for path, ds in files:
-        _check_single_ct_frame(path, ds)
-    rows, cols, (dy, dx), iop = _common_plane(files)
-    row_cos, col_cos = iop[:3], iop[3:]
-    normal = np.cross(row_cos, col_cos)
-    rescale = {path: checks.rescale(path, ds) for path, ds in files}
-    positions = [checks.position(path, ds) for path, ds in files]
-    stack = check_stack(folder, files, positions, normal, row_cos, col_cos, (dy, dx),
-                        resample_uneven=resample_uneven, correct_tilt=correct_tilt)
-    for message in stack.warnings:
-        logger.warning("%s: %s", folder, message)
-    files, ipp, proj = stack.files, stack.ipp, stack.proj
-    slopes = [rescale[p][0] for p, _ in files]
-    intercepts = [rescale[p][1] for p, _ in files]
-    integral = all(float(v).is_integer() for v in slopes + intercepts)
-    checks.check_series_size(folder, len(files), rows, cols, _peak_voxels(stack, rows, cols),
-                             2 if integral else 4, max_series_mb)
-
-    volume = _read_pixels(files, rows, cols, slopes, intercepts, workers=workers)
-    origin = ipp[0].copy()
-    tilt = None
-    if stack.drift_px is not None:
-        tilt = {"method": TILT_METHOD, "tilt_deg": stack.tilt_deg, "source_size": [cols, rows, len(files)],
-                "source_origin": [float(v) for v in origin],
-                "max_shift_mm": float(np.linalg.norm(stack.drift_px * [dy, dx], axis=1).max())}
-        volume, (row0, col0) = shear_correct(volume, stack.drift_px)
-        origin = origin + col0 * dx * row_cos + row0 * dy * col_cos
-        tilt["fill_hu"] = float(volume.min())
-        logger.warning("%s: gantry tilt %.2f deg corrected: %d slices shifted in-plane by up to %.2f mm onto an "
-                       "orthogonal %dx%d grid (ingest.correct_gantry_tilt is true)", folder, stack.tilt_deg,
-                       len(files), tilt["max_shift_mm"], volume.shape[2], volume.shape[1])
-    source_proj = proj
+    plane, stack, slopes, intercepts = _checked_stack(folder, files, resample_uneven, correct_tilt, max_series_mb)
+    volume = read_pixels(stack.files, plane.rows, plane.cols, slopes, intercepts, workers=workers)
+    volume, origin, tilt = _tilt_corrected(folder, volume, stack, plane)
+    source_proj = proj = stack.proj
     if stack.uneven:
         volume, proj = resample_uniform(volume, proj)
         logger.warning("%s: resampled %d unevenly spaced slices onto %d slices %.4f mm apart along the slice "
@@ -147,17 +121,81 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
     gap = float((proj[-1] - proj[0]) / (len(proj) - 1))
 
     image = sitk.GetImageFromArray(volume)
-    image.SetSpacing((dx, dy, gap))
+    image.SetSpacing((plane.dx, plane.dy, gap))
     image.SetOrigin(tuple(float(v) for v in origin))
-    direction = np.column_stack([row_cos, col_cos, normal])
+    direction = np.column_stack([plane.row_cos, plane.col_cos, plane.normal])
     image.SetDirection(tuple(float(v) for v in direction.ravel()))
+    geometry = _geometry(uid, stack.files, plane, volume, origin, direction, gap, proj, stack, slopes, intercepts,
+                         keep_description)
+    if tilt is not None:
+        geometry["gantry_tilt_correction"] = tilt
+    if stack.uneven:
+        geometry["source_slice_count"] = len(source_proj)
+        geometry["source_slice_positions"] = [float(v) for v in source_proj]
+    return image, geometry
 
+
+class _Plane(NamedTuple):
+    """The slice plane every file of the series shares."""
+    rows: int
+    cols: int
+    dy: float
+    dx: float
+    row_cos: np.ndarray
+    col_cos: np.ndarray
+    normal: np.ndarray
+
+
+def _checked_stack(folder, files, resample_uneven, correct_tilt, max_series_mb):
+    """``(plane, stack, slopes, intercepts)`` of one series' headers, every number and the
+    stack's geometry checked, and its HU volume within ``max_series_mb``, before any pixel
+    is decoded (``stack.files`` in slice order; the rescale per file of that order)."""
+    for path, ds in files:
+        _check_single_ct_frame(path, ds)
+    rows, cols, (dy, dx), iop = _common_plane(files)
+    row_cos, col_cos = iop[:3], iop[3:]
+    plane = _Plane(rows, cols, dy, dx, row_cos, col_cos, np.cross(row_cos, col_cos))
+    rescale = {path: checks.rescale(path, ds) for path, ds in files}
+    positions = [checks.position(path, ds) for path, ds in files]
+    stack = check_stack(folder, files, positions, plane.normal, row_cos, col_cos, (dy, dx),
+                        resample_uneven=resample_uneven, correct_tilt=correct_tilt)
+    for message in stack.warnings:
+        logger.warning("%s: %s", folder, message)
+    slopes = [rescale[p][0] for p, _ in stack.files]
+    intercepts = [rescale[p][1] for p, _ in stack.files]
+    integral = all(float(v).is_integer() for v in slopes + intercepts)
+    checks.check_series_size(folder, len(stack.files), rows, cols, _peak_voxels(stack, rows, cols),
+                             2 if integral else 4, max_series_mb)
+    return plane, stack, slopes, intercepts
+
+
+def _tilt_corrected(folder, volume, stack, plane):
+    """``(volume, origin, tilt)``: a tilted stack's slices shifted onto an orthogonal grid and
+    the record of it (None, and the volume as it is, for an untilted stack)."""
+    origin = stack.ipp[0].copy()
+    if stack.drift_px is None:
+        return volume, origin, None
+    n = len(stack.files)
+    tilt = {"method": TILT_METHOD, "tilt_deg": stack.tilt_deg, "source_size": [plane.cols, plane.rows, n],
+            "source_origin": [float(v) for v in origin],
+            "max_shift_mm": float(np.linalg.norm(stack.drift_px * [plane.dy, plane.dx], axis=1).max())}
+    volume, (row0, col0) = shear_correct(volume, stack.drift_px)
+    origin = origin + col0 * plane.dx * plane.row_cos + row0 * plane.dy * plane.col_cos
+    tilt["fill_hu"] = float(volume.min())
+    logger.warning("%s: gantry tilt %.2f deg corrected: %d slices shifted in-plane by up to %.2f mm onto an "
+                   "orthogonal %dx%d grid (ingest.correct_gantry_tilt is true)", folder, stack.tilt_deg,
+                   n, tilt["max_shift_mm"], volume.shape[2], volume.shape[1])
+    return volume, origin, tilt
+
+
+def _geometry(uid, files, plane, volume, origin, direction, gap, proj, stack, slopes, intercepts, keep_description):
+    """``geometry.json``: the grid and technical fields of the series, no patient data."""
     first = files[0][1]
     syntaxes = sorted({str(ds.file_meta.get("TransferSyntaxUID", "")) for _, ds in files})
     geometry = {
-        "pixel_spacing": [dx, dy],
+        "pixel_spacing": [plane.dx, plane.dy],
         "slice_gap": gap,
-        "spacing": [dx, dy, gap],
+        "spacing": [plane.dx, plane.dy, gap],
         "origin": [float(v) for v in origin],
         "direction": [float(v) for v in direction.ravel()],
         "size": [int(volume.shape[2]), int(volume.shape[1]), len(proj)],
@@ -165,7 +203,7 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
         "slice_positions": [float(v) for v in proj],
         "resampled_uneven_slices": bool(stack.uneven),
         "gantry_tilt_deg": float(stack.tilt_deg),
-        "gantry_tilt_corrected": tilt is not None,
+        "gantry_tilt_corrected": stack.drift_px is not None,
         "series_instance_uid": uid,
         "transfer_syntax_uid": ",".join(syntaxes),
         "modality": "CT",
@@ -179,12 +217,7 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
     }
     if keep_description:
         geometry["series_description"] = str(first.get("SeriesDescription", "") or "")
-    if tilt is not None:
-        geometry["gantry_tilt_correction"] = tilt
-    if stack.uneven:
-        geometry["source_slice_count"] = len(source_proj)
-        geometry["source_slice_positions"] = [float(v) for v in source_proj]
-    return image, geometry
+    return geometry
 
 
 def _peak_voxels(stack, rows, cols):
@@ -311,68 +344,6 @@ def _common_plane(files):
             if not np.allclose(value, ref, rtol=0, atol=PLANE_ATOL):
                 raise DicomError(f"{path}: {name} {value.tolist()}, expected {ref.tolist()} as in {p0.name}")
     return rows, cols, (float(spacing[0]), float(spacing[1])), iop
-
-
-def _decode(job):
-    """Stored pixel values of one slice; a DicomError naming the file if it cannot be decoded.
-
-    ``job`` is ``(path, max_bytes)``: a deflated dataset is inflated to at most what its
-    header declared; a compressed frame is decoded only if its codestream's size is the header's.
-    """
-    path, max_bytes = job
-    try:
-        ds = read_dataset_bounded(path, max_bytes)
-        if "PixelData" not in ds:
-            raise ValueError("no Pixel Data element")
-        check_codestream_size(path, ds)
-        return ds.pixel_array
-    except DicomError:
-        raise
-    except Exception as exc:
-        raise DicomError(f"{path}: cannot decode pixel data ({type(exc).__name__}: {exc})") from None
-
-
-def _decoded_slices(files, workers):
-    """Yield each file's stored pixels in order, decoded by ``workers`` processes if worth it.
-
-    Only compressed series go to the pool: JPEG 2000 decoding is slow (docs/tuning.md)
-    and Pillow's decoder holds the GIL, whereas an uncompressed slice is a copy.
-    """
-    paths = [(path, checks.declared_pixel_bytes(path, ds) + HEADER_MAX_BYTES) for path, ds in files]
-    compressed = any(UID(str(ds.file_meta.get("TransferSyntaxUID", ""))).is_compressed for _, ds in files)
-    if workers <= 1 or len(paths) < 8 or not compressed:
-        yield from map(_decode, paths)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(int(workers), mp_context=multiprocessing.get_context("fork")) as pool:
-        yield from pool.map(_decode, paths, chunksize=max(1, len(paths) // (4 * int(workers))))
-
-
-def _read_pixels(files, rows, cols, slopes, intercepts, workers=1):
-    """Decode every slice and apply its own rescale; int16 when exact, else float32.
-
-    Why preallocated int16: decoding into an int32 buffer and converting at the end
-    held three times the int16 volume at once (docs/tuning.md, "Ingest").
-    Each slice is rescaled exactly (int64, one slice at a time) and stored as int16
-    while every value fits; the first slice that does not fit turns the buffer into
-    float32 once (what an integral rescale beyond int16 gave before).
-    """
-    integral = all(float(v).is_integer() for v in slopes + intercepts)
-    volume = np.empty((len(files), rows, cols), dtype=np.int16 if integral else np.float32)
-    small = np.iinfo(np.int16)
-    for z, ((path, _), stored) in enumerate(zip(files, _decoded_slices(files, workers))):
-        if stored.shape != (rows, cols):
-            raise DicomError(f"{path}: pixel array shape {stored.shape}, expected {(rows, cols)}")
-        if integral:
-            hu = stored.astype(np.int64) * int(slopes[z]) + int(intercepts[z])
-            if volume.dtype == np.int16 and not (small.min <= hu.min() and hu.max() <= small.max):
-                volume = volume.astype(np.float32)
-            volume[z] = hu
-        else:
-            volume[z] = stored * slopes[z] + intercepts[z]
-    return volume
 
 
 def _uniform(values):

@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import time
 
+import fast_simplification
 import numpy as np
+from vtkmodules.vtkFiltersCore import vtkDecimatePro
 
 from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.meshing.errors import MeshingError
 
-DEFAULT_TARGET_VERTICES = 500
 #: This stage's columns of the cohort table ``mesh_comparison.tsv``: (column, key of ``decimated.json``).
 TABLE_FIELDS = (("decimated_vertices", "vertices"), ("decimated_faces", "faces"),
                 ("decimated_hausdorff_max_mm", "hausdorff_max_mm"), ("decimated_hausdorff_mean_mm", "hausdorff_mean_mm"))
@@ -95,8 +96,6 @@ PRE_DECIMATORS = ("fast-simplification", "vtk")
 
 def _fast_simplify(vertices, faces, target_faces):
     """fast-simplification's quadric collapse (fast, but no topology guarantee: checked by the caller)."""
-    import fast_simplification
-
     v, f = fast_simplification.simplify(np.ascontiguousarray(vertices, dtype=np.float64),
                                         np.ascontiguousarray(faces, dtype=np.int32),
                                         target_count=int(target_faces))
@@ -105,8 +104,6 @@ def _fast_simplify(vertices, faces, target_faces):
 
 def _pre_decimate(vertices, faces, target_faces):
     """VTK ``vtkDecimatePro`` with topology preservation (no splitting, no boundary deletion)."""
-    from vtkmodules.vtkFiltersCore import vtkDecimatePro
-
     pro = vtkDecimatePro()
     pro.SetInputData(_mesh.to_polydata(vertices, faces))
     pro.SetTargetReduction(1.0 - float(target_faces) / len(faces))
@@ -121,10 +118,18 @@ def _pre_decimate(vertices, faces, target_faces):
 _PRE = {"fast-simplification": _fast_simplify, "vtk": _pre_decimate}
 
 
-def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
-             preserve_normal: bool = True, optimal_placement: bool = True,
-             planar_weight: float = 0.001, pre_decimate: bool | str = True, return_info: bool = False):
-    """Quadric-edge-collapse a closed manifold surface to ``target_vertices`` vertices.
+def decimate(vertices, faces, target_vertices: int, **options):
+    """Quadric-edge-collapse a closed manifold surface to ``target_vertices`` vertices ->
+    ``(vertices, faces)`` (float64 mm in the input's frame, int64, counter-clockwise from
+    outside); the keywords and checks are :func:`decimate_with_info`'s."""
+    v_out, f_out, _ = decimate_with_info(vertices, faces, target_vertices, **options)
+    return v_out, f_out
+
+
+def decimate_with_info(vertices, faces, target_vertices: int, *, preserve_normal: bool = True,
+                       optimal_placement: bool = True, planar_weight: float = 0.001,
+                       pre_decimate: bool | str = True):
+    """:func:`decimate`, and what it did -> ``(vertices, faces, info)``.
 
     The input is cleaned first (duplicate vertices/faces, null faces, unreferenced
     vertices); the face target is ``F = 2 (target_vertices - chi)``, which MeshLab hits
@@ -136,21 +141,48 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
     ``2 * max(PRE_DECIMATION_FACES, 4 * target faces)`` faces are first pre-decimated
     (see the module docstring): ``pre_decimate=True`` tries fast-simplification, then
     VTK; ``"fast-simplification"`` or ``"vtk"`` only that one; ``False`` none (MeshLab
-    alone). The MeshLab-only settings are always the last fallback.
-
-    Returns ``(vertices, faces)`` (float64 mm in the input's frame, int64,
-    counter-clockwise from outside), plus an ``info`` dict (target faces, attempt used,
-    failed attempts, seconds, input topology) if ``return_info``.
+    alone). The MeshLab-only settings are always the last fallback. ``info``: target
+    faces, attempt used, failed attempts, seconds, input topology.
     """
-    if pre_decimate is True:
-        pre_allowed = set(PRE_DECIMATORS)
-    elif not pre_decimate:
-        pre_allowed = set()
-    elif pre_decimate in PRE_DECIMATORS:
-        pre_allowed = {pre_decimate}
-    else:
-        raise ValueError(f"pre_decimate must be a bool or one of {PRE_DECIMATORS}, not {pre_decimate!r}")
+    pre_allowed = _pre_decimators(pre_decimate)
     t0 = time.perf_counter()
+    v_in, f_in, want, info = _cleaned_input(vertices, faces, target_vertices)
+    target_faces = info["target_faces"]
+    if target_faces >= len(f_in):  # nothing to do
+        info.update(attempt="none (already at or below target)", seconds=time.perf_counter() - t0)
+        return v_in, _mesh.orient_outward(v_in, f_in), info
+    pre_faces = max(PRE_DECIMATION_FACES, 4 * target_faces)
+    info["pre_decimation_faces"] = pre_faces
+    collapse = {"preservenormal": preserve_normal, "optimalplacement": optimal_placement, "planarweight": planar_weight}
+    for attempt in _ATTEMPTS:
+        ms_try = _attempt_start(attempt, v_in, f_in, want, pre_allowed, pre_faces, info)
+        if ms_try is None:
+            continue
+        v_out, f_out = _collapse(ms_try, attempt, target_faces, len(f_in), collapse)
+        problems = _problems(v_out, f_out, want)
+        if not problems:
+            f_out = _mesh.orient_outward(v_out, f_out)
+            info.update(attempt=attempt["name"], vertices=len(v_out), faces=len(f_out),
+                        seconds=time.perf_counter() - t0)
+            return v_out, f_out, info
+        info["failed_attempts"].append({"attempt": attempt["name"], "problems": problems})
+    raise MeshingError(f"decimation to {target_faces} faces failed the topology checks: {info['failed_attempts']}")
+
+
+def _pre_decimators(pre_decimate):
+    """The first-stage decimators ``pre_decimate`` allows (True: all, False: none, or one name)."""
+    if pre_decimate is True:
+        return set(PRE_DECIMATORS)
+    if not pre_decimate:
+        return set()
+    if pre_decimate in PRE_DECIMATORS:
+        return {pre_decimate}
+    raise ValueError(f"pre_decimate must be a bool or one of {PRE_DECIMATORS}, not {pre_decimate!r}")
+
+
+def _cleaned_input(vertices, faces, target_vertices):
+    """The cleaned input, its topology (what the result must keep) and the start of ``info``
+    with the face target; refuses an input that is not a closed manifold."""
     ms = _mesh.meshset(vertices, faces)
     _clean(ms)
     v_in, f_in = _arrays(ms)
@@ -161,60 +193,53 @@ def decimate(vertices, faces, target_vertices: int = DEFAULT_TARGET_VERTICES, *,
     chi = len(v_in) - len(f_in) // 2
     # at least a tetrahedron's worth of vertices per genus-0 component
     target_vertices = max(int(target_vertices), chi + 2, 4 * want["components"])
-    target_faces = target_face_count(target_vertices, chi)
-
     info = {"input_vertices": len(v_in), "input_faces": len(f_in), "input_topology": want,
             "euler_characteristic": chi, "target_vertices": target_vertices,
-            "target_faces": target_faces, "failed_attempts": []}
+            "target_faces": target_face_count(target_vertices, chi), "failed_attempts": []}
+    return v_in, f_in, want, info
 
-    if target_faces >= len(f_in):  # nothing to do
-        v_out, f_out = v_in, _mesh.orient_outward(v_in, f_in)
-        info.update(attempt="none (already at or below target)", seconds=time.perf_counter() - t0)
-        return (v_out, f_out, info) if return_info else (v_out, f_out)
 
-    pre_faces = max(PRE_DECIMATION_FACES, 4 * target_faces)
-    info["pre_decimation_faces"] = pre_faces
-    for attempt in _ATTEMPTS:
-        pre = attempt.get("pre")
-        if pre:
-            pre_target = pre_faces * attempt.get("pre_scale", 1)
-            if pre not in pre_allowed or len(f_in) < 2 * pre_target:
-                continue  # small input: MeshLab alone is fast enough
-            try:
-                v_pre, f_pre = _PRE[pre](v_in, f_in, pre_target)
-            except Exception as exc:  # noqa: BLE001 - any first-stage failure: next attempt
-                info["failed_attempts"].append({"attempt": attempt["name"], "problems": [repr(exc)]})
-                continue
-            ms_try = _mesh.meshset(v_pre, f_pre)
-            _clean(ms_try)
-            # an intermediate that is already broken is not handed on to MeshLab
-            problems = _problems(*_arrays(ms_try), want)
-            if problems:
-                info["failed_attempts"].append({"attempt": attempt["name"], "stage": pre,
-                                                "problems": problems})
-                continue
-        else:
-            ms_try = _mesh.meshset(v_in, f_in)
-        stage_targets = [target_faces]
-        if attempt["stages"] == 2:
-            stage_targets = [max(target_faces, min(len(f_in) // 2, 8 * target_faces)), target_faces]
-        for tf in stage_targets:
-            ms_try.meshing_decimation_quadric_edge_collapse(
-                targetfacenum=int(tf), qualitythr=attempt["qualitythr"],
-                preserveboundary=False, preservenormal=preserve_normal,
-                preservetopology=True, optimalplacement=optimal_placement,
-                planarquadric=attempt["planarquadric"], planarweight=planar_weight,
-                qualityweight=False, autoclean=True)
-            _clean(ms_try)
+def _attempt_start(attempt, v_in, f_in, want, pre_allowed, pre_faces, info):
+    """The MeshLab mesh an attempt collapses: the input, or its checked pre-decimation;
+    None when the attempt does not apply (small input, decimator not allowed) or its
+    first stage failed (recorded in ``info``): an already broken intermediate is not
+    handed on to MeshLab."""
+    pre = attempt.get("pre")
+    if not pre:
+        return _mesh.meshset(v_in, f_in)
+    pre_target = pre_faces * attempt.get("pre_scale", 1)
+    if pre not in pre_allowed or len(f_in) < 2 * pre_target:
+        return None  # small input: MeshLab alone is fast enough
+    try:
+        v_pre, f_pre = _PRE[pre](v_in, f_in, pre_target)
+    except Exception as exc:  # noqa: BLE001 - any first-stage failure: next attempt
+        info["failed_attempts"].append({"attempt": attempt["name"], "problems": [repr(exc)]})
+        return None
+    ms_try = _mesh.meshset(v_pre, f_pre)
+    _clean(ms_try)
+    problems = _problems(*_arrays(ms_try), want)
+    if problems:
+        info["failed_attempts"].append({"attempt": attempt["name"], "stage": pre, "problems": problems})
+        return None
+    return ms_try
+
+
+def _collapse(ms_try, attempt, target_faces, input_faces, collapse):
+    """MeshLab's topology-preserving quadric collapse to the target (in one or two stages),
+    re-oriented coherently if needed -> ``(vertices, faces)``."""
+    stage_targets = [target_faces]
+    if attempt["stages"] == 2:
+        stage_targets = [max(target_faces, min(input_faces // 2, 8 * target_faces)), target_faces]
+    for tf in stage_targets:
+        ms_try.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=int(tf), qualitythr=attempt["qualitythr"],
+            preserveboundary=False, preservenormal=collapse["preservenormal"],
+            preservetopology=True, optimalplacement=collapse["optimalplacement"],
+            planarquadric=attempt["planarquadric"], planarweight=collapse["planarweight"],
+            qualityweight=False, autoclean=True)
+        _clean(ms_try)
+    v_out, f_out = _arrays(ms_try)
+    if not _mesh.is_consistently_oriented(f_out) and len(f_out):
+        ms_try.meshing_re_orient_faces_coherently()
         v_out, f_out = _arrays(ms_try)
-        if not _mesh.is_consistently_oriented(f_out) and len(f_out):
-            ms_try.meshing_re_orient_faces_coherently()
-            v_out, f_out = _arrays(ms_try)
-        problems = _problems(v_out, f_out, want)
-        if not problems:
-            f_out = _mesh.orient_outward(v_out, f_out)
-            info.update(attempt=attempt["name"], vertices=len(v_out), faces=len(f_out),
-                        seconds=time.perf_counter() - t0)
-            return (v_out, f_out, info) if return_info else (v_out, f_out)
-        info["failed_attempts"].append({"attempt": attempt["name"], "problems": problems})
-    raise MeshingError(f"decimation to {target_faces} faces failed the topology checks: {info['failed_attempts']}")
+    return v_out, f_out

@@ -28,6 +28,13 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+from scipy.sparse import coo_array
+from scipy.sparse.csgraph import connected_components
+from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkPoints, vtkSMPTools
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
+from vtkmodules.vtkFiltersCore import vtkWindowedSincPolyDataFilter
+from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
 
 from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.geometry.image import index_to_physical, index_to_physical_matrix
@@ -53,8 +60,6 @@ def enable_vtk_threads(threads=True) -> str:
     ``threads`` may be an int to cap the thread count (e.g. a Snakemake rule's
     ``threads``); ``True`` uses all cores.  Returns the active backend name.
     """
-    from vtkmodules.vtkCommonCore import vtkSMPTools
-
     smp = vtkSMPTools()
     if smp.GetBackend() != "STDThread":
         smp.SetBackend("STDThread")
@@ -78,7 +83,7 @@ def _check_mask(mask_image):
 
 
 def _array_view(mask_image):
-    import SimpleITK as sitk
+    import SimpleITK as sitk   # lazy: stages.tables imports this module for its columns only
 
     return sitk.GetArrayViewFromImage(mask_image)
 
@@ -139,9 +144,6 @@ def _overlap_pairs(a0, a1, b0, b1):
 
 def _components(n_nodes, pairs):
     """Connected-component label per node (labels in order of each component's first node)."""
-    from scipy.sparse import coo_array
-    from scipy.sparse.csgraph import connected_components
-
     i = np.concatenate([p[0] for p in pairs])
     j = np.concatenate([p[1] for p in pairs])
     g = coo_array((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n_nodes, n_nodes))
@@ -242,10 +244,7 @@ def _contour_faces_outward() -> bool:
 
 
 def _discrete_flying_edges(padded, origin):
-    from vtkmodules.util.numpy_support import numpy_to_vtk
-    from vtkmodules.vtkCommonDataModel import vtkImageData
-    from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
-
+    """vtkDiscreteFlyingEdges3D's label-1 boundary of a padded (z, y, x) uint8 array, spacing 1."""
     img = vtkImageData()
     img.SetDimensions(padded.shape[2], padded.shape[1], padded.shape[0])   # x fastest = C order
     img.SetSpacing(1.0, 1.0, 1.0)
@@ -263,8 +262,6 @@ def _discrete_flying_edges(padded, origin):
 
 def _from_contour(pd):
     """(float32 points, int64 triangles) of a flying-edges output, without copies."""
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-
     points = vtk_to_numpy(pd.GetPoints().GetData())
     faces = vtk_to_numpy(pd.GetPolys().GetConnectivityArray()).reshape(-1, 3)
     return points, faces
@@ -310,56 +307,65 @@ def marching_cubes(
     faces : (M, 3) int64, counter-clockwise seen from outside (positive signed volume)
     normals : (N, 3) float64, only if ``return_normals``
     """
-    from vtkmodules.util.numpy_support import numpy_to_vtk
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkPolyData
-    from vtkmodules.vtkFiltersCore import vtkWindowedSincPolyDataFilter
-
     if threads is not False:
         enable_vtk_threads(threads)
-    # Crop to the bounding box and pad one zero voxel each side (closes border contacts).
+    contour = _label_contour(mask_image, label, min_component_voxels)
+    points, faces = _from_contour(contour)
+    if smoothing_iterations and smoothing_iterations > 0:
+        points, faces = _smoothed(contour, points, smoothing_iterations, passband)
+    vertices, faces = _to_physical(mask_image, points, faces)
+    if return_normals:
+        return vertices, faces, _mesh.vertex_normals(vertices, faces)
+    return vertices, faces
+
+
+def _label_contour(mask_image, label, min_component_voxels):
+    """Discrete flying edges on the cropped, padded, speck-free mask, in image index space.
+
+    The crop is padded with one zero voxel each side, which closes border contacts; point
+    (i, j, k) of the VTK image is image index (i, j, k).
+    """
     padded, lo = _padded_crop(mask_image, label)
     if padded is None:
         raise ValueError("mask is empty: no surface to extract")
     if min_component_voxels and min_component_voxels > 1:
         _remove_specks(padded, int(min_component_voxels))
+    return _discrete_flying_edges(padded, tuple(lo[::-1].astype(np.float64) - 1.0))
 
-    # point (i, j, k) of the VTK image = image index (i, j, k)
-    contour = _discrete_flying_edges(padded, tuple(lo[::-1].astype(np.float64) - 1.0))
-    points, faces = _from_contour(contour)
 
-    if smoothing_iterations and smoothing_iterations > 0:
-        # Flying edges emits float32 points; smooth in float64 so vertices are not quantised.
-        pts64 = points.astype(np.float64)
-        pts = vtkPoints()
-        pts.SetData(numpy_to_vtk(pts64, deep=False))
-        pd = vtkPolyData()
-        pd.SetPoints(pts)
-        pd.SetPolys(contour.GetPolys())
-        sm = vtkWindowedSincPolyDataFilter()
-        sm.SetInputData(pd)
-        sm.SetNumberOfIterations(int(smoothing_iterations))
-        sm.SetPassBand(float(passband))
-        sm.BoundarySmoothingOff()
-        sm.FeatureEdgeSmoothingOff()
-        # The contour of a binary mask is manifold (tested), so there is no non-manifold
-        # vertex for Slicer's NonManifoldSmoothingOn to act on; off, VTK takes a faster
-        # path with the same vertices (tested; docs/tuning.md).
-        sm.NonManifoldSmoothingOff()
-        sm.NormalizeCoordinatesOn()
-        sm.Update()
-        points, faces = _from_contour(sm.GetOutput())
+def _smoothed(contour, points, smoothing_iterations, passband):
+    """Windowed-sinc smoothing of the contour -> ``(points, faces)``, in float64 so that the
+    flying edges' float32 vertices are not quantised."""
+    pts64 = points.astype(np.float64)
+    pts = vtkPoints()
+    pts.SetData(numpy_to_vtk(pts64, deep=False))
+    pd = vtkPolyData()
+    pd.SetPoints(pts)
+    pd.SetPolys(contour.GetPolys())
+    sm = vtkWindowedSincPolyDataFilter()
+    sm.SetInputData(pd)
+    sm.SetNumberOfIterations(int(smoothing_iterations))
+    sm.SetPassBand(float(passband))
+    sm.BoundarySmoothingOff()
+    sm.FeatureEdgeSmoothingOff()
+    # The contour of a binary mask is manifold (tested), so there is no non-manifold
+    # vertex for Slicer's NonManifoldSmoothingOn to act on; off, VTK takes a faster
+    # path with the same vertices (tested; docs/tuning.md).
+    sm.NonManifoldSmoothingOff()
+    sm.NormalizeCoordinatesOn()
+    sm.Update()
+    return _from_contour(sm.GetOutput())
 
+
+def _to_physical(mask_image, points, faces):
+    """Index-space vertices mapped by the image's own affine map, the faces flipped where
+    that map reflects or the case table's convention is inward (the contour's orientation
+    is consistent either way)."""
     vertices = index_to_physical(mask_image, points)
-    # The contour's orientation is consistent; a reflecting direction matrix (det < 0)
-    # or the case table's convention can make it inward.
     _, a = index_to_physical_matrix(mask_image)
     if (np.linalg.det(a) > 0) != _contour_faces_outward():
         faces = faces[:, ::-1]
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if return_normals:
-        return vertices, faces, _mesh.vertex_normals(vertices, faces)
-    return vertices, faces
+    return vertices, np.ascontiguousarray(faces, dtype=np.int64)
 
 
 def mask_voxel_volume(mask_image, label=None) -> float:

@@ -46,7 +46,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage as ndi
 
+from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS, ControlPoints
+from vertebraflow.meshing.marching_cubes import marching_cubes
+from .surface_queries import corner as _corner, ray_hits
 from .frame import (WORK_SPACING_MM, FrameGrid, DetectionError, analyse, largest, mask_frame, prepare_mask,
                     touches_border)
 
@@ -73,8 +76,6 @@ PEDICLE_CORE = 0.8
 PEDICLE_BUNDLE_MM = 1.0
 #: Smallest section (mm^2) that counts as a pedicle.
 PEDICLE_MIN_AREA_MM2 = 20.0
-#: Corners: vertices this close (mm) to the extreme along the diagonal are averaged.
-CORNER_TOLERANCE_MM = 0.5
 
 
 @dataclass
@@ -90,48 +91,6 @@ class ControlPointDetails:
     body_height_mm: float              # superior - inferior end plate centre
     pedicles: dict                     # side -> {"y_mm", "height_mm", "area_mm2", "centre"} (frame mm)
     warnings: list = field(default_factory=list)
-
-
-# ------------------------------------------------------------------ surface queries (frame mm)
-def ray_hits(origin, direction, length, tri):
-    """Distances t (sorted) at which origin + t * direction (0 <= t <= length) crosses triangles (M, 3, 3).
-
-    Moeller-Trumbore, vectorised over the triangles near the segment.
-    """
-    d = np.asarray(direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    mid = tri.mean(axis=1)
-    rel = mid - origin
-    along = rel @ d
-    radius = np.linalg.norm(tri - mid[:, None, :], axis=2).max(axis=1)
-    near = (along >= -radius) & (along <= length + radius)
-    near &= np.linalg.norm(rel - along[:, None] * d, axis=1) <= radius + 1e-9
-    t3 = tri[near]
-    if len(t3) == 0:
-        return np.zeros(0)
-    v0, e1, e2 = t3[:, 0], t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]
-    pvec = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, pvec)
-    ok = np.abs(det) > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    tvec = origin - v0
-    u = np.einsum("ij,ij->i", tvec, pvec) * inv
-    qvec = np.cross(tvec, e1)
-    v = (qvec @ d) * inv
-    t = np.einsum("ij,ij->i", e2, qvec) * inv
-    ok &= (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= length)
-    return np.sort(t[ok])
-
-
-def _corner(verts_u, candidates, score):
-    """Index of the candidate vertex at the extreme of ``score`` (mean of the near-extreme ones)."""
-    cand = np.flatnonzero(candidates)
-    if len(cand) == 0:
-        return None
-    s = score[cand]
-    top = cand[s >= s.max() - CORNER_TOLERANCE_MM * np.sqrt(2.0)]
-    m = verts_u[top].mean(axis=0)
-    return int(top[np.argmin(np.linalg.norm(verts_u[top] - m, axis=1))])
 
 
 # ------------------------------------------------------------------ the body: end plates
@@ -337,35 +296,20 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
     DetectionError
         If the mask is empty or has no canal, no body or no pedicle.
     """
-    from vertebraflow.geometry import mesh as _mesh
-
     inside, mask_float, corners, c0 = prepare_mask(mask_image, label)
     c, R, pca_used = mask_frame(mask_float, corners, c0)
     a = analyse(mask_float, c, R, corners, WORK_SPACING_MM)
-
-    if surface is None:
-        from vertebraflow.meshing.marching_cubes import marching_cubes
-        surface = marching_cubes(mask_image, label=label)
-    verts = np.asarray(surface[0], dtype=np.float64)
-    faces = _mesh.orient_outward(verts, np.asarray(surface[1], dtype=np.int64))
-    verts_u = (verts - c) @ R
-    tri_u = verts_u[faces]
+    verts_u, tri_u = _surface_in_frame(mask_image, surface, label, c, R)
 
     to_patient = (lambda u: c + R @ u)
     plates = _endplate_centres(tri_u, a.body_u)
     points = {"endplate_superior_center": plates["superior"], "endplate_inferior_center": plates["inferior"]}
     can = _Canal(a.grid, a.canal)
-    zlo, zhi = float(a.body_u[:, 2].min()), float(a.body_u[:, 2].max())
-    margin = PEDICLE_WINDOW_LATERAL_MM + 4.0
-    fine = FrameGrid(mask_float, c, R, None, PEDICLE_SPACING_MM,
-                     box=([can.x_min - margin, can.front - PEDICLE_SEARCH_FRONT_MM - 2.0, zlo - 4.0],
-                          [can.x_max + margin, can.front + PEDICLE_SEARCH_BACK_MM + 2.0, zhi + 4.0]))
     pedicles = {}
-    for side in ("left", "right"):
-        isth = _isthmus(fine, can, side)
+    for side, (isth, ends) in _pedicles(mask_float, c, R, a, can, tri_u, verts_u).items():
         pedicles[side] = ({k: isth[k] for k in ("y_mm", "height_mm", "area_mm2")}
                           | {"centre": to_patient(isth["centre"])})
-        for end, p in _pedicle_points(isth, tri_u, verts_u).items():
+        for end, p in ends.items():
             points[f"{side}_pedicle_{end}"] = p
     if extended:
         near = _near_body(verts_u, a)
@@ -374,16 +318,7 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
             points[name] = verts_u[k]
     names = list(CONTROL_POINTS) + (list(EXTENDED) if extended else [])
     result = ControlPoints({n: to_patient(points[n]) for n in names})
-
-    warnings = []
-    if touches_border(inside, mask_image, R[:, 2]):
-        warnings.append("the mask touches the image border on the superior side: the vertebra may be cut "
-                        "by the scan, and the superior end plate points then lie on the cut face")
-    if not pca_used:
-        warnings.append("the body's principal axes were ambiguous (not a short cylinder: cut by the scan or "
-                        "merged with a neighbour?); the superior axis comes from the canal direction only")
-    if a.closing_mm > 0:
-        warnings.append(f"the canal was not enclosed; closed with a {a.closing_mm:g} mm disk to find it")
+    warnings = _warnings(inside, mask_image, R, pca_used, a.closing_mm)
     if not return_details:
         return result
     return ControlPointDetails(
@@ -391,3 +326,43 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
         canal_area_mm2=float(a.canal.sum() * a.grid.sp ** 2), canal_closing_mm=a.closing_mm,
         body_height_mm=float(np.linalg.norm(plates["superior"] - plates["inferior"])),
         pedicles=pedicles, warnings=warnings)
+
+
+def _surface_in_frame(mask_image, surface, label, c, R):
+    """The surface's vertices and triangles in the vertebra's frame (outward), the
+    marching-cubes surface of the mask when none is given."""
+    if surface is None:
+        surface = marching_cubes(mask_image, label=label)
+    verts = np.asarray(surface[0], dtype=np.float64)
+    faces = _mesh.orient_outward(verts, np.asarray(surface[1], dtype=np.int64))
+    verts_u = (verts - c) @ R
+    return verts_u, verts_u[faces]
+
+
+def _pedicles(mask_float, c, R, a, can, tri_u, verts_u):
+    """``{side: (isthmus, {end: point})}``: each pedicle's isthmus section and its superior and
+    inferior points, measured on a fine grid in a box around the canal and the body's height."""
+    zlo, zhi = float(a.body_u[:, 2].min()), float(a.body_u[:, 2].max())
+    margin = PEDICLE_WINDOW_LATERAL_MM + 4.0
+    fine = FrameGrid(mask_float, c, R, None, PEDICLE_SPACING_MM,
+                     box=([can.x_min - margin, can.front - PEDICLE_SEARCH_FRONT_MM - 2.0, zlo - 4.0],
+                          [can.x_max + margin, can.front + PEDICLE_SEARCH_BACK_MM + 2.0, zhi + 4.0]))
+    out = {}
+    for side in ("left", "right"):
+        isth = _isthmus(fine, can, side)
+        out[side] = (isth, _pedicle_points(isth, tri_u, verts_u))
+    return out
+
+
+def _warnings(inside, mask_image, R, pca_used, closing_mm):
+    """What the caller should know about a detection that succeeded on a doubtful mask."""
+    warnings = []
+    if touches_border(inside, mask_image, R[:, 2]):
+        warnings.append("the mask touches the image border on the superior side: the vertebra may be cut "
+                        "by the scan, and the superior end plate points then lie on the cut face")
+    if not pca_used:
+        warnings.append("the body's principal axes were ambiguous (not a short cylinder: cut by the scan or "
+                        "merged with a neighbour?); the superior axis comes from the canal direction only")
+    if closing_mm > 0:
+        warnings.append(f"the canal was not enclosed; closed with a {closing_mm:g} mm disk to find it")
+    return warnings

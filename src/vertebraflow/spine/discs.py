@@ -47,11 +47,21 @@ which :func:`build_discs` turns into a warning and a table row, not a crash.
 from __future__ import annotations
 
 import logging
+import time
+from pathlib import Path
 
 import numpy as np
 
+from vertebraflow import io
+from vertebraflow.fe.export import FEPart
+from vertebraflow.geometry.mesh import enclosed, is_closed_manifold, signed_volume, surface_area
+from vertebraflow.geometry.tets import tet_quality
+from vertebraflow.meshing.errors import MeshingError
+from vertebraflow.meshing.tetmesh import tetrahedralize
+from vertebraflow.personalisation.indices import endplate_planes, vertebra_axes
 from vertebraflow.spine.disc_shape import (MIN_THICKNESS_MM, BoneSurface, ColumnGrid, DiscError, cast_columns, disc_surface, outline,
                          polygon_area)
+from vertebraflow.spine.model import LEVELS, canonical_level, level_order, sorted_levels
 
 log = logging.getLogger("vertebraflow")
 
@@ -76,8 +86,6 @@ def pair_name(upper, lower):
 def disc_frame(upper_points, upper_surface, lower_points, lower_surface):
     """``(origin, R, plates)``: mid-plane origin, ``R`` columns ``e1, e2, a`` (a = disc axis,
     towards the upper vertebra), and both end plates (``endplate_planes`` entries)."""
-    from vertebraflow.personalisation.indices import endplate_planes, vertebra_axes
-
     up = endplate_planes(upper_points, upper_surface)["inferior"]
     lo = endplate_planes(lower_points, lower_surface)["superior"]
     a = up["normal"] + lo["normal"]
@@ -92,7 +100,7 @@ def disc_frame(upper_points, upper_surface, lower_points, lower_surface):
     return origin, np.column_stack([e1, e2, a]), {"upper": up, "lower": lo}
 
 
-def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quality=1.5):
+def build_disc(upper, lower, *, gap_mm, edge_length_mm, inset_mm, quality=1.5):
     """The disc between two vertebrae -> dict ``nodes``, ``tets``, ``surface`` (vertices,
     faces) and ``stats``.
 
@@ -100,29 +108,43 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
     points) and ``surfaces``: its closed outward surfaces (the first, the
     marching-cubes one, gives the end plate planes; every one is kept out of). The disc
     keeps ``gap_mm`` from each end plate and ``inset_mm`` (plus the outline's rounding)
-    inside the rim. Raises :class:`DiscError` when there is no room for it.
+    inside the rim (config ``spine.disc``). Raises :class:`DiscError` when there is no room for it.
     """
-    from vertebraflow.meshing.errors import MeshingError
-    from vertebraflow.meshing.tetmesh import tetrahedralize
-    from vertebraflow.geometry.tets import tet_quality
-    from vertebraflow.geometry.mesh import enclosed, is_closed_manifold, signed_volume, surface_area
-
     name = pair_name(upper["level"], lower["level"])
     try:
         origin, R, endplates = disc_frame(upper["points"], upper["surfaces"][0], lower["points"], lower["surfaces"][0])
     except ValueError as exc:
         raise DiscError(f"disc {name}: no end plate planes: {exc}") from None
-    axis = R[:, 2]
     ups = [BoneSurface(v, f, f"{upper['level']} surface {i}") for i, (v, f) in enumerate(upper["surfaces"])]
     los = [BoneSurface(v, f, f"{lower['level']} surface {i}") for i, (v, f) in enumerate(lower["surfaces"])]
-    centre_gap = float((endplates["upper"]["centre"] - endplates["lower"]["centre"]) @ axis)
+    grid = _column_grid(name, origin, R, endplates, ups, los, gap_mm, edge_length_mm)
+    polygon, xyz, faces, n_plate = _disc_shape(name, grid, gap_mm, inset_mm, edge_length_mm)
+    sv = grid.world(xyz[:, :2], xyz[:, 2])
+    nodes, tets, inside = _disc_tets(name, sv, faces, quality, ups + los)
+    top_c, bottom_c, _, _ = cast_columns(grid.world(np.zeros((1, 2))), R[:, 2], ups, los)
+    stats = {"disc": name, "upper": upper["level"], "lower": lower["level"],
+             **_disc_stats(nodes, tets, sv, faces, polygon, xyz, n_plate, top_c, bottom_c, endplates, gap_mm),
+             "gap_mm": float(gap_mm), "inset_mm": float(inset_mm), "nodes_inside_bone": int(sum(inside.values()))}
+    return {"nodes": nodes, "tets": tets, "surface": (sv, faces), "plate_vertices": n_plate,
+            "frame": (origin, R), "stats": stats}
+
+
+def _column_grid(name, origin, R, endplates, ups, los, gap_mm, edge_length_mm):
+    """The grid of columns between the plates; refuses plates too close for two gaps and a disc."""
+    centre_gap = float((endplates["upper"]["centre"] - endplates["lower"]["centre"]) @ R[:, 2])
     if centre_gap < 2 * gap_mm + MIN_THICKNESS_MM:
         raise DiscError(f"disc {name}: the end plate centres are {centre_gap:.2f} mm apart along the disc axis "
                         f"(overlapping or too close; at least {2 * gap_mm + MIN_THICKNESS_MM:g} mm needed)")
     try:
-        grid = ColumnGrid(origin, R, ups, los, gap_mm, edge_length_mm)
+        return ColumnGrid(origin, R, ups, los, gap_mm, edge_length_mm)
     except DiscError as exc:
         raise DiscError(f"disc {name}: {exc}") from None
+
+
+def _disc_shape(name, grid, gap_mm, inset_mm, edge_length_mm):
+    """``(polygon, xyz, faces, n_plate)``: the outline and the closed disc surface in the
+    grid's frame, the outline shrunk by 1 then 2 mm more when a vertex falls off the plates.
+    The bone heights of a column are cast once (cached): the retries ask the same ones."""
     cache = {}
 
     def heights(xy, radii):
@@ -132,7 +154,7 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
         return cache[key]
 
     error = None
-    for extra in (0.0, 1.0, 2.0):   # a vertex that falls off the plates: shrink the outline
+    for extra in (0.0, 1.0, 2.0):
         try:
             polygon = outline(grid.region, grid.xs, grid.ys, grid.centre, inset_mm + extra, edge_length_mm)
             if abs(polygon_area(polygon)) < MIN_AREA_MM2:
@@ -140,27 +162,33 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
                                 f"(at least {MIN_AREA_MM2:g} needed)")
             xyz, faces, n_plate = disc_surface(polygon, lambda p, r: heights(p, r)[0] - gap_mm,
                                                lambda p, r: heights(p, r)[1] + gap_mm, edge_length_mm)
-            break
+            return polygon, xyz, faces, n_plate
         except DiscError as exc:
             error = exc
-    else:
-        raise DiscError(f"disc {name}: {error}") from None
-    sv = grid.world(xyz[:, :2], xyz[:, 2])
+    raise DiscError(f"disc {name}: {error}") from None
+
+
+def _disc_tets(name, sv, faces, quality, bones):
+    """TetGen's tets of the disc surface -> ``(nodes, tets, inside)``; refuses a surface that is
+    not closed and outward, and nodes inside any bone surface (``inside``: count per surface)."""
     if not is_closed_manifold(sv, faces) or signed_volume(sv, faces) <= 0:
         raise DiscError(f"disc {name}: its surface is not a closed outward manifold")
     try:
         nodes, tets = tetrahedralize(sv, faces, quality=quality)
     except MeshingError as exc:
         raise DiscError(f"disc {name}: {exc}") from None
-    inside = {s.name: int(enclosed(nodes, s.vertices, s.faces).sum()) for s in ups + los}
+    inside = {s.name: int(enclosed(nodes, s.vertices, s.faces).sum()) for s in bones}
     if any(inside.values()):
         raise DiscError(f"disc {name}: nodes inside the bone {inside}; try a larger spine.disc.gap_mm")
+    return nodes, tets, inside
+
+
+def _disc_stats(nodes, tets, sv, faces, polygon, xyz, n_plate, top_c, bottom_c, endplates, gap_mm):
+    """The disc's counts, quality, volumes, areas, heights and plate angle (``discs.tsv``)."""
     q = tet_quality(nodes, tets)
-    top_c, bottom_c, _, _ = cast_columns(grid.world(np.zeros((1, 2))), axis, ups, los)
     area = abs(polygon_area(polygon))
     thick = xyz[:n_plate, 2] - xyz[n_plate:2 * n_plate, 2]
-    stats = {
-        "disc": name, "upper": upper["level"], "lower": lower["level"],
+    return {
         "nodes": int(len(nodes)), "tetrahedra": q["tetrahedra"], "inverted": q["inverted"],
         "min_dihedral_deg": q["min_dihedral_deg"], "p1_tet_min_dihedral_deg": q["p1_tet_min_dihedral_deg"],
         "volume_mm3": q["volume_mm3"], "surface_volume_mm3": signed_volume(sv, faces),
@@ -171,11 +199,7 @@ def build_disc(upper, lower, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0, quali
         "min_height_mm": float(thick.min() + 2 * gap_mm), "max_height_mm": float(thick.max() + 2 * gap_mm),
         "plate_angle_deg": float(np.degrees(np.arccos(np.clip(endplates["upper"]["normal"] @ endplates["lower"]["normal"],
                                                               -1, 1)))),
-        "gap_mm": float(gap_mm), "inset_mm": float(inset_mm),
-        "nodes_inside_bone": int(sum(inside.values())),
     }
-    return {"nodes": nodes, "tets": tets, "surface": (sv, faces), "plate_vertices": n_plate,
-            "frame": (origin, R), "stats": stats}
 
 
 # ------------------------------------------------------------------ a spine's discs
@@ -188,8 +212,6 @@ COLUMNS = ["disc", "upper", "lower", "status", "reason", "nodes", "tetrahedra", 
 def adjacent_pairs(levels):
     """``[(upper, lower, reason)]`` of consecutive levels (anatomical order); ``reason`` is
     None for adjacent levels, else why they get no disc (a level missing between them)."""
-    from vertebraflow.spine.model import LEVELS, canonical_level, level_order, sorted_levels
-
     order = sorted_levels(levels)
     out = []
     for upper, lower in zip(order, order[1:]):
@@ -203,13 +225,11 @@ def adjacent_pairs(levels):
     return out
 
 
-def build_discs(vertebrae, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0):
+def build_discs(vertebrae, *, gap_mm, edge_length_mm, inset_mm):
     """Discs between each two adjacent levels of ``vertebrae`` (``{level: {"points",
     "surfaces"}}``) -> ``(discs, rows)``: ``{(upper, lower): build_disc result}`` and one
     table row (:data:`COLUMNS`) per consecutive pair, built or not (``status``,
     ``reason``). A pair that gets no disc is logged as a warning, never raised."""
-    import time
-
     discs, rows = {}, []
     for upper, lower, reason in adjacent_pairs(vertebrae):
         row = {"disc": pair_name(upper, lower), "upper": upper, "lower": lower}
@@ -232,10 +252,6 @@ def build_discs(vertebrae, gap_mm=0.3, edge_length_mm=1.2, inset_mm=1.0):
 
 def disc_files(folder):
     """``[(upper, lower, path)]`` of the ``{upper}_{lower}.vtu`` in a discs folder, cranial first."""
-    from pathlib import Path
-
-    from vertebraflow.spine.model import level_order
-
     out = []
     for path in Path(folder).glob("*.vtu"):
         parts = path.stem.split("_")
@@ -248,8 +264,5 @@ def disc_files(folder):
 def disc_fe_parts(folder, material=None):
     """One :class:`~vertebraflow.fe.export.FEPart` per disc of a discs folder, named
     ``disc_{upper}_{lower}``, with the fixed ``material`` (default :data:`DEFAULT_MATERIAL`)."""
-    from vertebraflow import io
-    from vertebraflow.fe.export import FEPart
-
     mat = {**DEFAULT_MATERIAL, **(material or {})}
     return [FEPart(f"disc_{pair_name(u, lo)}", *io.read_vtu(path), material=mat) for u, lo, path in disc_files(folder)]

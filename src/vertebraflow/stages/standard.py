@@ -150,15 +150,16 @@ def cdt(mask_path, tets_path, surface_path, stats_path, poisson_depth=7, edge_le
         engine="tetgen"):
     """Isolated mask -> contour point cloud -> surface -> TetGen CDT (``cdt.vtu``, ``cdt_surface.ply``);
     ``engine`` (config ``cdt.engine``): tetgen, with fTetWild where TetGen fails, or tetwild."""
-    from vertebraflow.meshing.cdt import build_cdt
+    from vertebraflow.meshing.cdt import CDTParams, build_cdt
 
     m = io.read_image(mask_path)
-    result = build_cdt(m, poisson_depth=poisson_depth, edge_length_mm=edge_length_mm, quality=quality, engine=engine)
-    nodes, tets = result["nodes"], result["tets"]
-    sv, sf = result["surface_vertices"], result["surface_faces"]
+    result = build_cdt(m, CDTParams(poisson_depth=poisson_depth, edge_length_mm=edge_length_mm, quality=quality,
+                                    engine=engine))
+    nodes, tets = result.nodes, result.tets
+    sv, sf = result.surface_vertices, result.surface_faces
     io.write_vtu(tets_path, nodes, tets)
     io.write_ply(surface_path, sv, sf, normals=mesh.vertex_normals(sv, sf))
-    stats = dict(result["stats"])
+    stats = dict(result.stats)
     stats["mask_volume_mm3"] = mask_voxel_volume(m)
     io.write_json(stats, stats_path)
     log.info("cdt %s", stats)
