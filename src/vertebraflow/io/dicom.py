@@ -104,7 +104,7 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
     DicomError
         For every series that would need guessing (see module docstring).
     """
-    import SimpleITK as sitk   # lazy: stages.tables imports this module for its columns only
+    import SimpleITK as sitk   # lazy (0.14 s): the cohort tables import this module for its columns
 
     folder = Path(folder)
     headers = _scan(folder, max_slice_mb)

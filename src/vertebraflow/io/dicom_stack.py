@@ -133,7 +133,7 @@ def correct_tilt(volume, drift_px):
     pixel units (<= 0), so the corrected origin is ``origin + col0*dx*row_cos + row0*dy*col_cos``.
     Integer volumes are rounded to the nearest value and keep their dtype.
     """
-    from scipy import ndimage
+    from scipy import ndimage   # lazy (0.66 s): only a tilted stack needs it; io.dicom imports this module
 
     drift_px = np.asarray(drift_px, dtype=float)
     lo = np.floor(np.minimum(drift_px.min(axis=0), 0) + 1e-9).astype(int)

@@ -23,8 +23,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from vertebraflow.geometry.mesh import compact, is_closed_manifold, meshset, orient_outward, signed_volume
 from vertebraflow.geometry.tets import boundary_surface, tet_quality
@@ -65,6 +63,10 @@ TABLE_FIELDS = (("cdt_volume_mm3", "volume_mm3"), ("mask_volume_mm3", "mask_volu
 # ------------------------------------------------------------------ 2. surface
 def _largest_component(faces):
     """Faces of the largest vertex-connected component (Poisson can add small blobs)."""
+    # lazy: scipy.sparse costs ~0.7 s, and the cohort tables import this module for its columns
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
         raise MeshingError("surface reconstruction produced no faces")
@@ -152,7 +154,7 @@ def _poisson_surface(points, normals, params):
 def _remeshed(v, f, params):
     """The Poisson surface repaired, isotropically remeshed (checked iterations first) and
     freed of self-intersections: near-equilateral triangles for TetGen."""
-    import pymeshlab   # lazy: stages.tables imports this module for its columns only (~0.45 s)
+    import pymeshlab   # lazy (0.25 s): the cohort tables import this module for its columns
 
     ms = meshset(v, f)
     ms.meshing_remove_duplicate_vertices()

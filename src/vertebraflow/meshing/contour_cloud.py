@@ -7,8 +7,7 @@ mask. The points are in patient mm (LPS), the normals unit vectors.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
-from skimage import measure
+from skimage import measure   # a lazy loader: its submodules load on first use
 
 from vertebraflow.geometry.image import grid, index_to_physical
 
@@ -66,7 +65,9 @@ def _mask_box(mask_image):
     Everything outside the box is background, so the contours, caps and (zero-padded)
     smoothing are identical on it, and faster (docs/tuning.md).
     """
-    import SimpleITK as sitk   # lazy: stages.tables imports this package for its columns only
+    # lazy (SimpleITK 0.14 s, scipy.ndimage 0.66 s): the cohort tables import meshing.cdt for its columns
+    import SimpleITK as sitk
+    from scipy import ndimage
 
     arr = sitk.GetArrayFromImage(mask_image) != 0  # (slices, rows, cols)
     if not arr.any():
@@ -116,6 +117,8 @@ def _outward_normals(arr, index, sign, spacing, direction, normal_sigma_mm):
     """``(keep, normals)``: unit outward normals in patient space of the index points, from
     the gradient of the lightly smoothed mask sampled trilinearly; ``keep`` drops the rare
     contour point with no direction."""
+    from scipy import ndimage   # lazy, as in _mask_box
+
     sigma_mm = spacing.max() if normal_sigma_mm is None else float(normal_sigma_mm)
     sigma = sigma_mm / spacing[::-1]  # per array axis (slice, row, col), in voxels
     pad = int(np.ceil(4 * sigma.max())) + 1

@@ -28,8 +28,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.sparse import coo_array
-from scipy.sparse.csgraph import connected_components
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 from vtkmodules.vtkCommonCore import vtkPoints, vtkSMPTools
 from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
@@ -83,7 +81,7 @@ def _check_mask(mask_image):
 
 
 def _array_view(mask_image):
-    import SimpleITK as sitk   # lazy: stages.tables imports this module for its columns only
+    import SimpleITK as sitk   # lazy (0.14 s): every stage imports this module
 
     return sitk.GetArrayViewFromImage(mask_image)
 
@@ -144,6 +142,10 @@ def _overlap_pairs(a0, a1, b0, b1):
 
 def _components(n_nodes, pairs):
     """Connected-component label per node (labels in order of each component's first node)."""
+    # lazy: scipy.sparse costs ~0.7 s at start-up and every stage imports this module
+    from scipy.sparse import coo_array
+    from scipy.sparse.csgraph import connected_components
+
     i = np.concatenate([p[0] for p in pairs])
     j = np.concatenate([p[1] for p in pairs])
     g = coo_array((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n_nodes, n_nodes))

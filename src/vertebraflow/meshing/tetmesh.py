@@ -7,7 +7,12 @@ Arrays follow :mod:`vertebraflow.geometry.mesh`: vertices (N, 3) float64 patient
 """
 from __future__ import annotations
 
+import os
+import tempfile
+
 import numpy as np
+import pytetwild
+import tetgen
 
 from vertebraflow.geometry.tets import orient_tets
 from vertebraflow.meshing.errors import MeshingError
@@ -60,8 +65,6 @@ def tetrahedralize(vertices, faces, quality=QUALITY, min_dihedral=MIN_DIHEDRAL_D
     nodes : (N, 3) float64
     tets : (K, 4) int64, positively oriented (``det[v1-v0, v2-v0, v3-v0] > 0``).
     """
-    import tetgen
-
     sw = "p"
     if quality is not None:
         sw += f"q{float(quality):g}" + (f"/{float(min_dihedral):g}" if min_dihedral else "")
@@ -103,11 +106,6 @@ def tetrahedralize_tetwild(vertices, faces, edge_length_mm=None, epsilon=TETWILD
     working directory (run in a temporary folder). Even with ``threads=1`` this engine is
     not bitwise repeatable (README, "Meshing engines").
     """
-    import os
-    import tempfile
-
-    import pytetwild
-
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int32)
     cwd = os.getcwd()

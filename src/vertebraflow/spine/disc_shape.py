@@ -11,8 +11,13 @@ the outline; the rest is NumPy/SciPy/scikit-image on the column grid.
 from __future__ import annotations
 
 import numpy as np
+import triangle
+from vtkmodules.vtkCommonCore import reference
+from vtkmodules.vtkCommonDataModel import vtkGenericCell
+from vtkmodules.vtkFiltersFlowPaths import vtkModifiedBSPTree
 
 from vertebraflow.geometry import components
+from vertebraflow.geometry.mesh import face_normals, to_polydata
 
 #: The disc's region: where both bone hits face the disc within this angle (deg) of its axis
 #: (an end plate, not the body's wall; smaller angles cut a region in two at the step a
@@ -44,10 +49,6 @@ class BoneSurface:
     """One closed outward surface with a ray locator and face normals."""
 
     def __init__(self, vertices, faces, name):
-        from vtkmodules.vtkFiltersFlowPaths import vtkModifiedBSPTree
-
-        from vertebraflow.geometry.mesh import face_normals, to_polydata
-
         self.name = name
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
@@ -64,9 +65,6 @@ class BoneSurface:
         ``length``), ``cos`` the hit face's normal dotted with ``axis``. One VTK call per
         ray and direction (its closest-hit query, ~15 us).
         """
-        from vtkmodules.vtkCommonCore import reference
-        from vtkmodules.vtkCommonDataModel import vtkGenericCell
-
         t, x, pc, sub, cid, cell = reference(0.0), [0.0] * 3, [0.0] * 3, reference(0), reference(0), vtkGenericCell()
         a = np.asarray(axis, dtype=np.float64)
         o = np.asarray(origins, dtype=np.float64)
@@ -124,6 +122,7 @@ class ColumnGrid:
     """
 
     def __init__(self, origin, R, upper, lower, gap_mm, edge_mm):
+        # lazy (scipy 0.7 s, skimage.morphology 0.9 s): the FE export imports the discs for their files
         from scipy import ndimage
         from scipy.spatial import cKDTree
         from skimage.morphology import disk
@@ -212,7 +211,7 @@ def outline(ok, xs, ys, centre_ij, inset_mm, edge_mm):
     ``inset_mm``, traced at half height of the mask smoothed by a 1 mm Gaussian
     (scikit-image) and resampled to ``edge_mm`` steps.
     """
-    from matplotlib.path import Path as MplPath
+    from matplotlib.path import Path as MplPath   # lazy (0.43 s), as in ColumnGrid
     from scipy import ndimage
     from skimage import measure, morphology
 
@@ -289,8 +288,6 @@ def disc_surface(polygon, top_fn, bottom_fn, edge_mm):
     :class:`DiscError` where a vertex is off the end plates or thinner than
     :data:`MIN_THICKNESS_MM`.
     """
-    import triangle
-
     k = len(polygon)
     segments = np.column_stack([np.arange(k), (np.arange(k) + 1) % k])
     area = np.sqrt(3.0) / 4.0 * edge_mm ** 2
