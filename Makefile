@@ -1,12 +1,14 @@
 # Two entry points: `make run` (set up + whole workflow on the bundled example)
-# and `make test` (set up + tests). Set-up is a pinned venv from PyPI.
+# and `make test` (set up + every test, as CI runs them). `make test-fast` is the
+# development lane: the tests marked `slow` (workflow runs, big meshes) deselected.
+# Set-up is a pinned venv from PyPI.
 PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 CORES  ?= 2
 
-.PHONY: setup system run test lint bench example-subjects clean
+.PHONY: setup system run test test-fast lint bench example-subjects clean
 
 setup: $(STAMP)
 
@@ -29,6 +31,9 @@ run: $(STAMP) system
 test: $(STAMP) system
 	$(BIN)/python -m pytest
 
+test-fast: $(STAMP) system
+	$(BIN)/python -m pytest -m "not slow"
+
 lint: $(STAMP)
 	$(BIN)/snakemake --lint
 
@@ -44,6 +49,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_header_bomb.py
 	$(BIN)/python benchmarks/bench_tetwild.py
 	$(BIN)/python benchmarks/bench_discs.py
+	$(BIN)/python benchmarks/bench_personalisation.py
 
 # Regenerate the bundled example subjects from the standard models' landmarks
 # (see tools/make_example_subjects.py for how each is made).

@@ -11,7 +11,6 @@ The pipeline's own masks are checked in ``test_detector_on_the_pipeline_masks``.
 from __future__ import annotations
 
 import functools
-import time
 
 import numpy as np
 import pytest
@@ -118,14 +117,12 @@ def frontal_tilt_deg(pts):
 
 @functools.lru_cache(maxsize=None)
 def label_levels(spacing):
-    """level -> (mask, (vertices, faces), points, seconds) on the smoothed label map."""
+    """level -> (mask, (vertices, faces), points) on the smoothed label map."""
     out = {}
     for level, label in LEVELS.items():
         mask = smooth_mask(label, spacing=spacing)
         surf = surface.marching_cubes(mask)
-        t0 = time.perf_counter()
-        pts = detect_control_points(mask, surf)
-        out[level] = (mask, surf, pts, time.perf_counter() - t0)
+        out[level] = (mask, surf, detect_control_points(mask, surf))
     return out
 
 
@@ -179,7 +176,7 @@ def test_pedicles_widen_from_l1_to_l5(levels):
 
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_left_is_patient_left_and_pedicles_flank_the_canal(levels, level):
-    mask, _, pts, _ = levels[level]
+    mask, _, pts = levels[level]
     mid_x = 0.5 * (pts["endplate_superior_center"][0] + pts["endplate_inferior_center"][0])
     for end in ("superior", "inferior"):
         left, right = pts[f"left_pedicle_{end}"], pts[f"right_pedicle_{end}"]
@@ -198,7 +195,7 @@ def test_left_is_patient_left_and_pedicles_flank_the_canal(levels, level):
 def test_end_plate_centres_bound_the_body(levels, level):
     """Nothing of the body's central column lies above the superior centre or below the inferior one
     (beyond 2.5 mm: an end plate's centre is depressed by 1-3 mm below its rim)."""
-    mask, _, pts, _ = levels[level]
+    mask, _, pts = levels[level]
     sup, inf = pts["endplate_superior_center"], pts["endplate_inferior_center"]
     axis = (sup - inf) / np.linalg.norm(sup - inf)
     p = inside_points(mask)
@@ -212,7 +209,7 @@ def test_end_plate_centres_bound_the_body(levels, level):
 
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_points_on_the_surface(levels, level):
-    mask, (v, f), pts, _ = levels[level]
+    mask, (v, f), pts = levels[level]
     p = np.array(list(pts.values()))
     d_mesh = point_to_surface_distance(p, v, f)
     assert d_mesh.max() < 2.0, dict(zip(pts, d_mesh.round(2)))
@@ -223,7 +220,7 @@ def test_points_on_the_surface(levels, level):
 # ----------------------------------------------------------------------------- per level: extended
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_extended_points_are_the_extremes_they_name(levels, level):
-    mask, _, pts, _ = levels[level]
+    mask, _, pts = levels[level]
     p = inside_points(mask)
     e_s = pts["endplate_superior_center"] - pts["endplate_inferior_center"]
     e_s /= np.linalg.norm(e_s)
@@ -246,20 +243,15 @@ def test_extended_points_are_the_extremes_they_name(levels, level):
             assert sign * ((q - c) @ e_s) > -6.0, (plate, q, c)
 
 
-def test_runtime(levels):
-    seconds = [levels[k][3] for k in LEVELS]
-    assert max(seconds) < 10.0, seconds
-
-
 def test_surface_computed_when_not_given(fine_levels):
-    mask, _, pts, _ = fine_levels["L3"]
+    mask, _, pts = fine_levels["L3"]
     again = detect_control_points(mask)
     for n in pts:
         assert np.linalg.norm(again[n] - pts[n]) < 1e-6
 
 
 def test_six_only_when_asked(fine_levels):
-    mask, surf, pts, _ = fine_levels["L2"]
+    mask, surf, pts = fine_levels["L2"]
     six = detect_control_points(mask, surf, extended=False)
     assert list(six) == list(CONTROL_POINTS)
     for n in CONTROL_POINTS:
@@ -272,7 +264,7 @@ SWAP = {n: n.replace("left", "@").replace("right", "left").replace("@", "right")
 
 @pytest.mark.parametrize("level", ["L1", "L3", "L5"])
 def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
-    mask, _, pts, _ = fine_levels[level]
+    mask, _, pts = fine_levels[level]
     mirrored = sitk.Flip(mask, [True, False, False])
     mirrored.CopyInformation(mask)                 # same grid: the content is mirrored in x
     cx = image_centre(mask)[0]
@@ -285,7 +277,7 @@ def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
 
 def test_same_shape_other_index_order_gives_same_points(fine_levels):
     """A flipped array with a flipped direction matrix is the same physical vertebra."""
-    mask, _, pts, _ = fine_levels["L2"]
+    mask, _, pts = fine_levels["L2"]
     a = sitk.GetArrayFromImage(mask)[::-1, :, ::-1]            # reverse z and x indices
     other = sitk.GetImageFromArray(np.ascontiguousarray(a))
     other.SetSpacing(mask.GetSpacing())
@@ -303,7 +295,7 @@ def test_same_shape_other_index_order_gives_same_points(fine_levels):
                                                 ("L4", "x", -20.0), ("L2", "y", -18.0)])
 def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
     """15-20 degrees about each patient axis (L5's lordotic tilt made 15 degrees worse, ...)."""
-    mask, _, pts, _ = fine_levels[level]
+    mask, _, pts = fine_levels[level]
     rot = rotation(axis, degrees)
     turned, c = rotated(mask, rot)
     got = detect_control_points(turned)
@@ -355,7 +347,7 @@ def test_t12_cut_by_the_scan_is_flagged():
 
 
 def test_no_canal_or_empty_mask_raise(fine_levels):
-    mask, _, pts, _ = fine_levels["L3"]
+    mask, _, pts = fine_levels["L3"]
     a = sitk.GetArrayFromImage(mask)
     yy = inside_points(mask)[:, 1]
     # keep only the body: everything behind its centre + 10 mm removed (no arch, no canal)

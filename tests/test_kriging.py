@@ -1,7 +1,6 @@
 """Dual kriging personalisation: exactness, affine reproduction, independent solve, input checks."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -343,18 +342,11 @@ def test_self_intersections():
     assert 0 < n < len(two[1])
 
 
-# ------------------------------------------------------------------ speed
-def test_apply_speed_350k_vertices(paper1):
+# ------------------------------------------------------------------ chunks (speed: benchmarks/bench_personalisation.py)
+def test_apply_350k_vertices_in_chunks(paper1):
     k = KrigingDeformation(*paper1)
     pts = np.random.default_rng(0).uniform(k.initial.min(0) - 20, k.initial.max(0) + 20, size=(350_000, 3))
-    k.apply(pts[:1000])
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        moved = k.apply(pts)
-        best = min(best, time.perf_counter() - t0)
-    print(f"\nkriging apply: 6 control points -> 350000 points in {best * 1e3:.1f} ms")
-    assert best < 2.0  # measured ~40 ms; generous for a loaded CI machine
+    moved = k.apply(pts)
     np.testing.assert_array_equal(k.apply(pts, chunk_size=50_000), moved)
     assert moved.shape == pts.shape
     np.testing.assert_array_equal(k.apply(pts[5]), moved[5])
