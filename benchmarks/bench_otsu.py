@@ -7,7 +7,7 @@ HU), the DP alone on it, and, at bin counts where scikit-image's exhaustive
 ``threshold_multiotsu`` is affordable, both methods on the same histogram: their
 between-class variances, and whether the thresholds agree once a one-voxel sentinel bin
 is put in front (scikit-image 0.26 counts its first bin one bin high, which on a CT with
-its air peak in bin 0 gives it slightly suboptimal thresholds; see tests/test_segment.py).
+its air peak in bin 0 gives it slightly suboptimal thresholds; see tests/test_segmentation.py).
 Timings are printed, never asserted.
 
     .venv/bin/python benchmarks/bench_otsu.py [--repeat 5] [--skimage-bins 32 64 128]

@@ -22,7 +22,7 @@ from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.indices import level_measures, spine_indices
 
 from test_control_points import LEVELS, smooth_mask
-from test_spine import LOCAL, LUMBAR, body_mesh, mirror, place, pose, synthetic_spine
+from test_spine_model import LOCAL, LUMBAR, body_mesh, mirror, place, pose, synthetic_spine
 
 
 def spine_with_meshes(**kw):

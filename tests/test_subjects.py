@@ -18,7 +18,7 @@ from example_subjects import (  # tools/, on sys.path by conftest
 
 from conftest import DATA
 from test_control_points import LEVELS, smooth_mask
-from test_spine import LUMBAR, body_mesh, synthetic_spine
+from test_spine_model import LUMBAR, body_mesh, synthetic_spine
 
 PAPER = [DATA / "control_points" / f"paper_subject{i}.csv" for i in (1, 2)]
 
