@@ -1,10 +1,10 @@
-"""Hostile inputs: bad DICOM series and bad sheets, refused (or repaired on request) with clear messages.
+"""Bad DICOM series refused (or repaired on request) with clear messages.
 
 Every bad input is built here from the bundled real series (edited copies in tmp_path);
 tests/test_dicom.py already covers shuffled names + README/thumbnail, missing slice,
 uneven gap, duplicates, gantry tilt, two series, MR, inconsistent spacing/orientation,
 multi-frame, truncated files, empty / missing folders and objects without pixels.
-The workflow-level tests (``slow``) run only ingest/roi/segment on small sheets.
+A bad series through the workflow (two series in one folder, failed.tsv): tests/test_failures.py.
 """
 from __future__ import annotations
 
@@ -13,14 +13,13 @@ import random
 import shutil
 
 import numpy as np
-import pandas as pd
 import pydicom
 import pytest
 import SimpleITK as sitk
 
 from vertebraflow.io.dicom import DicomError, read_series
 
-from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, make_workdir, snakemake, no_subjects
+from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM
 from conftest import copy_slices as copy_series, edit_dicom as edit
 
 LUMBAR_UID = "1.2.826.0.1.3680043.8.498.136277145527.1"
@@ -224,110 +223,3 @@ def test_parallel_decoding_gives_the_same_volume():
     two, g2 = read_series(THORACIC_DICOM, workers=2)
     np.testing.assert_array_equal(sitk.GetArrayViewFromImage(two), sitk.GetArrayViewFromImage(one))
     assert g1 == g2 and two.GetPixelID() == one.GetPixelID()
-
-
-# --- through the workflow (small sheets; ingest / roi / segment only) -----------------------
-
-
-def _sheet(path, rows, header="level\tdicom\tseries_uid\tlabel_map\tlabel\tcrop_mm"):
-    path.write_text(header + "\n" + "".join("\t".join(r) + "\n" for r in rows))
-
-
-def _no_job_ran(wd, res):
-    assert res.returncode != 0
-    assert not (wd / "results").exists()
-    assert "Job stats" not in res.stdout + res.stderr and "rule ingest" not in res.stdout + res.stderr
-
-
-@pytest.mark.slow
-def test_subject_sheet_problems_listed_before_any_job(tmp_path):
-    wd = make_workdir(tmp_path)
-    _sheet(wd / "config" / "subjects.tsv", [
-        ("good", "L3", "data/subjects/scoliosis_demo/L3.csv"),
-        ("alice", "L9", "data/subjects/scoliosis_demo/L1.csv"),             # unknown level
-        ("bad id", "L2", "data/subjects/scoliosis_demo/L2.csv"),            # space in id
-        ("carol", "L4", "data/subjects/carol/L4.csv"),                      # missing file
-    ], header="subject\tlevel\tcontrol_points")
-    res = snakemake(wd, "-n", check=False)
-    _no_job_ran(wd, res)
-    out = res.stdout + res.stderr
-    assert out.count("sheet config/subjects.tsv has 3 problem(s)") == 1, out[-3000:]
-    # each row named by its subject and level (a level alone is ambiguous in a cohort sheet)
-    assert "row 3 (alice, L9), column 'level': unknown level 'L9'" in out
-    assert "row 4 (bad id, L2), column 'subject': 'bad id' does not match" in out
-    assert "row 5 (carol, L4), column 'control_points': file 'data/subjects/carol/L4.csv' not found" in out
-
-
-@pytest.mark.slow
-def test_vertebra_sheet_problems_listed_before_any_job(tmp_path):
-    wd = make_workdir(tmp_path)
-    _sheet(wd / "config" / "vertebrae.tsv", [
-        ("L 3", "data/ct/lumbar_ct_dicom", "", "data/ct/lumbar_ct_labels.nii.gz", "29", ""),  # space in id
-        ("L4", "data/ct/nowhere", "", "data/ct/lumbar_ct_labels.nii.gz", "28", ""),         # missing folder
-        ("L5", "data/ct/lumbar_ct_dicom", "1.2.x", "data/ct/lumbar_ct_labels.nii.gz", "27", ""),  # bad UID
-    ])
-    no_subjects(wd)
-    res = snakemake(wd, "-n", check=False)
-    _no_job_ran(wd, res)
-    out = res.stdout + res.stderr
-    assert "sheet config/vertebrae.tsv has 3 problem(s)" in out, out[-3000:]
-    assert "row 2 (level='L 3'), column 'level': 'L 3' does not match" in out
-    assert "row 3 (L4), column 'dicom': folder 'data/ct/nowhere' not found" in out
-    assert "row 4 (level='L5'), column 'series_uid'" in out
-
-
-@pytest.fixture(scope="module")
-def bad_level_run(tmp_path_factory):
-    """One --keep-going run: L3 names its series in a two-series folder, L2 does not,
-    L1 is a crop box in air. Only ingest..marching_cubes targets of these levels."""
-    wd = make_workdir(tmp_path_factory.mktemp("hostile"))
-    copy_slices(wd / "mixed", src=LUMBAR_DICOM)
-    copy_slices(wd / "mixed", src=THORACIC_DICOM)
-    # air in front of the patient table: the lumbar scan's first 8 x 8 voxels, 10 slices
-    air = "-184,-160,-310,-286,196,223"
-    _sheet(wd / "config" / "vertebrae.tsv", [
-        ("L3", "mixed", LUMBAR_UID, "data/ct/lumbar_ct_labels.nii.gz", "29", ""),
-        ("L2", "mixed", "", "data/ct/lumbar_ct_labels.nii.gz", "30", ""),
-        ("L1", "data/ct/lumbar_ct_dicom", "", "", "", air),
-    ])
-    no_subjects(wd)
-    # --quiet: snakemake's log then lists no jobs, and failed.tsv comes from this run's job logs
-    res = snakemake(wd, "--keep-going", "--quiet", "--", "results/standard/L3/geometry.json",
-                    "results/standard/L2/geometry.json", "results/standard/L1/mc.ply", check=False)
-    return wd, res
-
-
-@pytest.mark.slow
-def test_two_series_through_the_sheet(bad_level_run):
-    wd, res = bad_level_run
-    assert res.returncode != 0
-    geometry = pd.read_json(wd / "results/standard/L3/geometry.json", typ="series")
-    assert geometry["slice_count"] == 112 and geometry["series_instance_uid"] == LUMBAR_UID
-    log = (wd / "results/logs/ingest/L2.log").read_text()
-    assert "DicomError: mixed: 2 series found, pass series_uid (the vertebrae sheet's series_uid column) to choose one" in log
-    assert f"SeriesInstanceUID={LUMBAR_UID!r}" in log and "SeriesInstanceUID=''" in log
-    assert not (wd / "results/standard/L2/volume.nii.gz").exists()
-    assert not (wd / "results/standard/L2/geometry.json").exists()
-
-
-@pytest.mark.slow
-def test_crop_box_in_air_stops_with_segmentation_error(bad_level_run):
-    wd, res = bad_level_run
-    log = (wd / "results/logs/segment/L1.log").read_text()
-    assert "ERROR" in log and "SegmentationError: threshold found no bone in region x -18" in log, log
-    assert "(air only)" in log
-    for name in ("mask.nii.gz", "segmentation.tsv", "mc.ply"):
-        assert not (wd / "results/standard/L1" / name).exists(), name
-    assert not (wd / "results/logs/marching_cubes/L1.log").exists()  # never started
-
-
-@pytest.mark.slow
-def test_failed_items_table(bad_level_run):
-    wd, _ = bad_level_run
-    back = pd.read_csv(wd / "results/failed.tsv", sep="\t")  # written by the onerror hook
-    assert list(back.columns) == ["rule", "item", "reason", "exit", "log"]
-    assert sorted(zip(back["rule"], back["item"])) == [("ingest", "L2"), ("segment", "L1")]
-    reasons = dict(zip(back["item"], back["reason"]))
-    assert reasons["L2"].startswith("DicomError: mixed: 2 series found") and LUMBAR_UID in reasons["L2"]
-    assert reasons["L1"].startswith("SegmentationError: threshold found no bone")
-    assert len(back) == 2

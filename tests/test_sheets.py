@@ -2,7 +2,7 @@ import pytest
 
 from vertebraflow.workflow.sheets import SheetError, load_vertebrae
 
-from conftest import REPO
+from conftest import REPO, make_workdir, no_subjects, snakemake
 
 SCHEMA = REPO / "workflow" / "schemas" / "vertebrae.schema.yaml"
 HEADER = "level\tdicom\tlabel_map\tlabel\tcrop_mm\n"
@@ -118,3 +118,53 @@ def test_labels_present_on_a_map_holding_few_labels(tmp_path, monkeypatch):
         msg = str(err.value)
         assert "has 1 problem(s)" in msg, msg
         assert f"row 3 (L2), column 'label': label 24 is not in '{lm}' (it holds [21, 22, 23])" in msg, msg
+
+
+# --- through the workflow: every problem listed by a dry run, before any job ----------------
+
+
+def write_sheet(path, rows, header="level\tdicom\tseries_uid\tlabel_map\tlabel\tcrop_mm"):
+    path.write_text(header + "\n" + "".join("\t".join(r) + "\n" for r in rows))
+
+
+def no_job_ran(wd, res):
+    assert res.returncode != 0
+    assert not (wd / "results").exists()
+    assert "Job stats" not in res.stdout + res.stderr and "rule ingest" not in res.stdout + res.stderr
+
+
+@pytest.mark.slow
+def test_subject_sheet_problems_listed_before_any_job(tmp_path):
+    wd = make_workdir(tmp_path)
+    write_sheet(wd / "config" / "subjects.tsv", [
+        ("good", "L3", "data/subjects/scoliosis_demo/L3.csv"),
+        ("alice", "L9", "data/subjects/scoliosis_demo/L1.csv"),             # unknown level
+        ("bad id", "L2", "data/subjects/scoliosis_demo/L2.csv"),            # space in id
+        ("carol", "L4", "data/subjects/carol/L4.csv"),                      # missing file
+    ], header="subject\tlevel\tcontrol_points")
+    res = snakemake(wd, "-n", check=False)
+    no_job_ran(wd, res)
+    out = res.stdout + res.stderr
+    assert out.count("sheet config/subjects.tsv has 3 problem(s)") == 1, out[-3000:]
+    # each row named by its subject and level (a level alone is ambiguous in a cohort sheet)
+    assert "row 3 (alice, L9), column 'level': unknown level 'L9'" in out
+    assert "row 4 (bad id, L2), column 'subject': 'bad id' does not match" in out
+    assert "row 5 (carol, L4), column 'control_points': file 'data/subjects/carol/L4.csv' not found" in out
+
+
+@pytest.mark.slow
+def test_vertebra_sheet_problems_listed_before_any_job(tmp_path):
+    wd = make_workdir(tmp_path)
+    write_sheet(wd / "config" / "vertebrae.tsv", [
+        ("L 3", "data/ct/lumbar_ct_dicom", "", "data/ct/lumbar_ct_labels.nii.gz", "29", ""),  # space in id
+        ("L4", "data/ct/nowhere", "", "data/ct/lumbar_ct_labels.nii.gz", "28", ""),         # missing folder
+        ("L5", "data/ct/lumbar_ct_dicom", "1.2.x", "data/ct/lumbar_ct_labels.nii.gz", "27", ""),  # bad UID
+    ])
+    no_subjects(wd)
+    res = snakemake(wd, "-n", check=False)
+    no_job_ran(wd, res)
+    out = res.stdout + res.stderr
+    assert "sheet config/vertebrae.tsv has 3 problem(s)" in out, out[-3000:]
+    assert "row 2 (level='L 3'), column 'level': 'L 3' does not match" in out
+    assert "row 3 (L4), column 'dicom': folder 'data/ct/nowhere' not found" in out
+    assert "row 4 (level='L5'), column 'series_uid'" in out
