@@ -1,8 +1,11 @@
-"""surface.marching_cubes checked against the mask's own image geometry.
+"""meshing.marching_cubes checked against the mask's own image geometry and an independent implementation.
 
 Reference geometry comes from SimpleITK (TransformIndexToPhysicalPoint,
-TransformPhysicalPointToIndex, SignedMaurerDistanceMap), not from surface.py's
+TransformPhysicalPointToIndex, SignedMaurerDistanceMap), not from the module's
 vectorised index -> physical map, so a wrong origin/spacing/direction fails here.
+The reference surface is scikit-image's marching cubes (Lewiner) of the same mask,
+mapped to patient mm by hand; speck and cavity removal is checked against
+scipy.ndimage.label over the whole box.
 """
 from __future__ import annotations
 
@@ -14,10 +17,13 @@ import pytest
 import SimpleITK as sitk
 from scipy import ndimage
 from scipy.spatial import cKDTree
+from skimage import measure
 
 from vertebraflow.geometry import mesh
 
 from vertebraflow.meshing import marching_cubes as surface
+
+from oracles import point_to_surface_distance
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 L3 = 29
@@ -345,9 +351,9 @@ def test_surface_stats(l3_3mm):
     assert stats["watertight"] and stats["genus"] == 1
 
 
-# ------------------------------------------------- specks, cavities, previous implementation
+# ------------------------------------------------- specks and cavities
 def reference_remove_specks(padded, min_voxels):
-    """The previous implementation: scipy.ndimage.label over the whole padded box."""
+    """Reference: scipy.ndimage.label over the whole padded box (6-connected bone, 26-connected air)."""
     padded = padded.astype(bool)
     lab, n = ndimage.label(padded)                       # 6-connected islands
     if n > 1:
@@ -365,49 +371,6 @@ def reference_remove_specks(padded, min_voxels):
         fill[bg[0, 0, 0]] = False
         padded = padded | fill[bg]
     return padded
-
-
-def reference_marching_cubes(mask, smoothing_iterations=surface.DEFAULT_SMOOTHING_ITERATIONS,
-                             passband=surface.DEFAULT_PASSBAND, min_component_voxels=surface.DEFAULT_MIN_COMPONENT_VOXELS):
-    """The previous implementation of surface.marching_cubes, step by step."""
-    from vtkmodules.util.numpy_support import numpy_to_vtk
-    from vtkmodules.vtkCommonDataModel import vtkImageData
-    from vtkmodules.vtkFiltersCore import vtkWindowedSincPolyDataFilter
-    from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
-
-    inside = sitk.GetArrayFromImage(mask) != 0
-    z, y, x = np.nonzero(inside)
-    lo = np.array([z.min(), y.min(), x.min()])
-    hi = np.array([z.max(), y.max(), x.max()]) + 1
-    sub = np.pad(inside[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], 1)
-    if min_component_voxels > 1:
-        sub = reference_remove_specks(sub, min_component_voxels)
-    sub = sub.astype(np.uint8)
-    img = vtkImageData()
-    img.SetDimensions(sub.shape[2], sub.shape[1], sub.shape[0])
-    img.SetOrigin(*(lo[::-1].astype(float) - 1.0))
-    img.GetPointData().SetScalars(numpy_to_vtk(sub.ravel(), deep=True))
-    fe = vtkDiscreteFlyingEdges3D()
-    fe.SetInputData(img)
-    fe.SetValue(0, 1)
-    fe.ComputeNormalsOff()
-    fe.ComputeGradientsOff()
-    fe.ComputeScalarsOff()
-    fe.Update()
-    v, f = mesh.from_polydata(fe.GetOutput())
-    if smoothing_iterations:
-        sm = vtkWindowedSincPolyDataFilter()
-        sm.SetInputData(mesh.to_polydata(v, f))
-        sm.SetNumberOfIterations(smoothing_iterations)
-        sm.SetPassBand(passband)
-        sm.BoundarySmoothingOff()
-        sm.FeatureEdgeSmoothingOff()
-        sm.NonManifoldSmoothingOn()                      # Slicer's setting
-        sm.NormalizeCoordinatesOn()
-        sm.Update()
-        v, f = mesh.from_polydata(sm.GetOutput())
-    v = index_to_point(mask, v)
-    return v, mesh.orient_outward(v, f)
 
 
 def noisy_mask(rng, shape, density):
@@ -463,29 +426,52 @@ def test_contour_of_noise_is_manifold():
     assert t["components"] > 10
 
 
-@pytest.mark.parametrize("smoothing_iterations", [0, surface.DEFAULT_SMOOTHING_ITERATIONS])
-def test_same_geometry_as_previous_implementation(l3_3mm, smoothing_iterations):
-    ct_like = ellipsoid_mask()
-    for mask in (l3_3mm, resample_nn(l3_3mm, 1.0), ct_like):
-        v_ref, f_ref = reference_marching_cubes(mask, smoothing_iterations)
-        v, f = surface.marching_cubes(mask, smoothing_iterations)
-        assert np.array_equal(f, f_ref)
-        assert np.allclose(v, v_ref, rtol=0, atol=1e-9), np.abs(v - v_ref).max()
+# ------------------------------------------------- scikit-image's marching cubes, an independent implementation
+def skimage_surface(mask):
+    """scikit-image's marching cubes (Lewiner) of the mask at level 0.5, mapped to patient mm
+    by hand with the image's own origin, spacing and direction (:func:`index_to_point`)."""
+    a = np.pad(sitk.GetArrayFromImage(mask) != 0, 1).astype(np.float32)       # outside the image = air
+    verts, faces, _, _ = measure.marching_cubes(a, level=0.5)
+    return index_to_point(mask, verts[:, ::-1] - 1.0), faces                  # (z, y, x) of the pad -> (x, y, z)
 
 
-def test_same_geometry_as_previous_implementation_on_noise():
-    """Noise with specks and cavities, in a rotated anisotropic grid: same vertices and faces."""
-    rng = np.random.default_rng(11)
-    a = np.zeros((30, 34, 28), np.uint8)
-    a[4:26, 5:30, 4:24] = 1
-    a |= (rng.random(a.shape) < 0.08).astype(np.uint8)    # islands outside
-    a &= (rng.random(a.shape) > 0.08).astype(np.uint8)    # cavities inside
-    img = sitk.GetImageFromArray(a)
-    img.SetSpacing((0.8, 1.1, 2.0))
-    img.SetDirection(tuple((rot_z(30) @ np.diag([-1.0, 1.0, 1.0])).ravel()))
-    for it in (0, 5):
-        v_ref, f_ref = reference_marching_cubes(img, it)
-        v, f = surface.marching_cubes(img, it)
-        assert np.array_equal(f, f_ref)
-        assert np.allclose(v, v_ref, rtol=0, atol=1e-9)
-    assert mesh.topology(v, f)["components"] > 1         # kept islands and cavities >= 10 voxels
+def enclosed_volume(vertices, faces):
+    """|sum of the signed tetrahedra (origin, triangle)| / 6, whichever way the faces turn."""
+    v = vertices[faces]
+    return abs(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum()) / 6.0
+
+
+def mirrored_ellipsoid():
+    return ellipsoid_mask(rot_z(30) @ np.diag([-1.0, 1.0, 1.0]))
+
+
+SKIMAGE_CASES = {"L3_3mm": lambda: label_mask(L3, margin=0), "L3_1mm": lambda: resample_nn(label_mask(L3), 1.0),
+                 "ellipsoid_rotated_anisotropic": ellipsoid_mask, "ellipsoid_mirrored": mirrored_ellipsoid}
+
+
+@pytest.mark.parametrize("case", SKIMAGE_CASES)
+def test_unsmoothed_surface_is_scikit_images(case):
+    """Without smoothing both are the 0.5 level set of the mask: every vertex of ours lies on
+    scikit-image's surface, whose every point is within half a voxel of ours (the two resolve
+    ambiguous cubes differently); the same area to 0.2 %, and the volume of the voxels."""
+    mask = SKIMAGE_CASES[case]()
+    vs, fs = skimage_surface(mask)
+    v, f = surface.marching_cubes(mask, smoothing_iterations=0)
+    ours_to_reference, reference_to_ours = point_to_surface_distance(v, vs, fs), point_to_surface_distance(vs, v, f)
+    assert ours_to_reference.max() < 1e-6, ours_to_reference.max()
+    assert reference_to_ours.max() <= 0.5 * min(mask.GetSpacing()), reference_to_ours.max()
+    area, reference_area = measure.mesh_surface_area(v, f), measure.mesh_surface_area(vs, fs)
+    assert abs(area - reference_area) <= 2e-3 * reference_area, (area, reference_area)
+    vol, voxels = enclosed_volume(v, f), voxel_volume(mask)
+    assert abs(vol - enclosed_volume(vs, fs)) <= 2e-3 * voxels
+    assert abs(vol - voxels) <= 0.03 * voxels, (vol, voxels)
+
+
+@pytest.mark.parametrize("case", SKIMAGE_CASES)
+def test_smoothed_surface_within_half_a_voxel_diagonal_of_scikit_images(case):
+    """The default smoothing moves the surface less than half a voxel diagonal from the level set."""
+    mask = SKIMAGE_CASES[case]()
+    vs, fs = skimage_surface(mask)
+    v, f = surface.marching_cubes(mask)
+    hausdorff = max(point_to_surface_distance(v, vs, fs).max(), point_to_surface_distance(vs, v, f).max())
+    assert hausdorff <= 0.5 * voxel_diagonal(mask), (hausdorff, voxel_diagonal(mask))
