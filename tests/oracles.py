@@ -111,3 +111,49 @@ def point_to_surface_distance(points, vertices, faces):
     out = vtkDoubleArray()
     dist.FunctionValue(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), deep=True), out)
     return np.abs(vtk_to_numpy(out).astype(np.float64))
+
+
+def inside_by_ray_parity(points, vertices, faces, direction=(0.2713, 0.4197, 0.8662)):
+    """Which points lie inside a closed triangle surface: a ray from each point along a generic
+    ``direction`` crosses the surface an odd number of times (plain NumPy, no VTK).
+
+    The surface is projected onto the plane across the ray; each triangle is put in the cells
+    of a 2D grid its projected box covers, so each ray is tested only against the triangles of
+    its own cell (a strict 2D barycentric test, then the crossing's height along the ray). A
+    direction along no axis misses edges and vertices of grid-aligned surfaces.
+    """
+    d = np.asarray(direction, dtype=np.float64)
+    d /= np.linalg.norm(d)
+    e1 = np.cross(d, np.eye(3)[np.argmin(np.abs(d))])
+    e1 /= np.linalg.norm(e1)
+    frame = np.stack([e1, np.cross(d, e1), d])                  # rows: across, across, along the ray
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3) @ frame.T
+    tri = (np.asarray(vertices, dtype=np.float64) @ frame.T)[np.asarray(faces)]
+    lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
+    cell = 2.0 * float(np.median(hi - lo)) + 1e-12
+    origin = lo.min(axis=0)
+    first, last = np.floor((lo - origin) / cell).astype(np.int64), np.floor((hi - origin) / cell).astype(np.int64)
+    width = int(last[:, 1].max()) + 1
+    span = last - first + 1
+    count = span[:, 0] * span[:, 1]
+    tid = np.repeat(np.arange(len(tri)), count)
+    k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    keys = (first[tid, 0] + k // span[tid, 1]) * width + first[tid, 1] + k % span[tid, 1]
+    order = np.argsort(keys, kind="stable")
+    keys, tid = keys[order], tid[order]
+    pc = np.floor((p[:, :2] - origin) / cell).astype(np.int64)
+    ok = (pc >= 0).all(axis=1) & (pc[:, 1] < width)
+    pkey = np.where(ok, pc[:, 0] * width + pc[:, 1], -1)
+    start, stop = np.searchsorted(keys, pkey, "left"), np.searchsorted(keys, pkey, "right")
+    n = np.where(ok, stop - start, 0)
+    pid = np.repeat(np.arange(len(p)), n)
+    t = tid[np.repeat(start, n) + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)]
+    a, b, c, q = tri[t, 0], tri[t, 1], tri[t, 2], p[pid]
+    v0, v1, v2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2], q[:, :2] - a[:, :2]
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+        w = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    height = a[:, 2] + u * (b[:, 2] - a[:, 2]) + w * (c[:, 2] - a[:, 2])
+    hit = (den != 0) & (u > 0) & (w > 0) & (u + w < 1) & (height > q[:, 2])
+    return np.bincount(pid[hit], minlength=len(p)) % 2 == 1

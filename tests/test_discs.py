@@ -1,7 +1,11 @@
-"""Intervertebral discs on the real stacked spine of the bundled CT (the workflow's L1-L5
-standard models, where they lie in the scan) and on the scoliosis demo: closed, quality
-tets, clear of both bones, hugging their end plates, soft tissue in the CT; the degenerate
-pairs warned about; the option through the workflow and the FE files read back."""
+"""Intervertebral discs between two synthetic ellipsoidal bodies (fast), on the real stacked
+spine of the bundled CT (the workflow's L1-L5 standard models, where they lie in the scan) and
+on the scoliosis demo: closed, quality tets, clear of both bones, hugging their end plates,
+soft tissue in the CT; the degenerate pairs warned about; the option through the workflow and
+the FE files read back.
+
+"Clear of the bone" is checked with NumPy ray parity (``oracles.inside_by_ray_parity``), not
+with the VTK filter the disc code uses, and on the synthetic bodies also with their equation."""
 from __future__ import annotations
 
 import logging
@@ -23,11 +27,11 @@ from vertebraflow.spine.discs import DiscError, adjacent_pairs, build_disc, buil
 from vertebraflow.io.control_points import read_points
 
 from conftest import make_workdir, snakemake
-from oracles import point_to_surface_distance
+from oracles import inside_by_ray_parity, point_to_surface_distance
 from test_fe_export import read_feb, sorted_rows
+from test_spine_model import body_mesh, synthetic_spine
 
 LUMBAR = ["L1", "L2", "L3", "L4", "L5"]
-pytestmark = pytest.mark.slow
 
 
 def standard_spine(wd, levels=LUMBAR):
@@ -38,25 +42,6 @@ def standard_spine(wd, levels=LUMBAR):
         out[lv] = {"points": read_points(d / "landmarks.csv"),
                    "surfaces": [io.read_ply(d / "mc.ply"), boundary_surface(*io.read_vtu(d / "cdt.vtu"))]}
     return out
-
-
-def enclosed(points, vertices, faces):
-    """VTK's ray-parity inside test of points in a closed surface (independent of the module)."""
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkPolyData
-    from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
-
-    pts = vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True))
-    pd_ = vtkPolyData()
-    pd_.SetPoints(pts)
-    sel = vtkSelectEnclosedPoints()
-    sel.SetInputData(pd_)
-    sel.SetSurfaceData(mesh.to_polydata(vertices, faces))
-    sel.SetTolerance(1e-7)
-    sel.Update()
-    return vtk_to_numpy(sel.GetOutput().GetPointData().GetArray("SelectedPoints")).astype(bool)
 
 
 def sample_hu(image, points):
@@ -90,7 +75,7 @@ def check_disc(disc, upper, lower):
     # touching neither vertebra's interior: no node inside any of their closed surfaces
     for bone in (upper, lower):
         for v, f in bone["surfaces"]:
-            assert not enclosed(nodes, v, f).any()
+            assert not inside_by_ray_parity(nodes, v, f).any()
     # hugging both end plates where they face each other: within ~1 mm
     axis = upper["points"]["endplate_inferior_center"] - lower["points"]["endplate_superior_center"]
     axis /= np.linalg.norm(axis)
@@ -106,6 +91,49 @@ def check_disc(disc, upper, lower):
     assert 0.2 < s < 0.8, s
 
 
+# ------------------------------------------------------------------ two synthetic bodies (fast)
+BODY_RADII = np.array([20.0, 15.0, 12.0])       # tests/test_spine_model.body_mesh's ellipsoid
+
+
+@pytest.fixture(scope="module")
+def synthetic_pair():
+    """L1 over L2 of the synthetic lumbar spine: ellipsoidal bodies, each in its level's pose."""
+    points, poses = synthetic_spine(levels=("L1", "L2"))
+    bones = {lv: {"level": lv, "points": points[lv], "surfaces": [body_mesh(*poses[lv], res=60)]} for lv in points}
+    return bones, poses, build_disc(bones["L1"], bones["L2"])
+
+
+def ellipsoid_value(points, pose):
+    """|R^T (p - c) / radii|^2: < 1 inside the body's ellipsoid, > 1 outside."""
+    R, c = pose
+    return (((points - c) @ R / BODY_RADII) ** 2).sum(axis=1)
+
+
+def test_ray_parity_oracle_matches_the_ellipsoid(synthetic_pair):
+    bones, poses, _ = synthetic_pair
+    v, f = bones["L1"]["surfaces"][0]
+    p = np.random.default_rng(0).uniform(-25, 25, size=(20_000, 3)) + poses["L1"][1]
+    value = ellipsoid_value(p, poses["L1"])
+    clear = np.abs(np.sqrt(value) - 1.0) > 0.02      # the facets lie within 0.02 of the equation's surface
+    inside = inside_by_ray_parity(p, v, f)
+    assert 1000 < inside.sum() < 19_000
+    np.testing.assert_array_equal(inside[clear], value[clear] < 1.0)
+
+
+def test_disc_between_two_synthetic_bodies(synthetic_pair):
+    bones, poses, disc = synthetic_pair
+    assert disc["stats"]["nodes_inside_bone"] == 0
+    check_disc(disc, bones["L1"], bones["L2"])
+    for lv in bones:                                  # outside each body by its equation, by the gap
+        assert ellipsoid_value(disc["nodes"], poses[lv]).min() > 1.0, lv
+    # the reference sees a disc moved 1 mm into either body
+    axis = bones["L1"]["points"]["endplate_inferior_center"] - bones["L2"]["points"]["endplate_superior_center"]
+    axis /= np.linalg.norm(axis)
+    for lv, shift in (("L1", axis), ("L2", -axis)):
+        v, f = bones[lv]["surfaces"][0]
+        assert inside_by_ray_parity(disc["nodes"] + shift, v, f).any(), lv
+
+
 @pytest.fixture(scope="module")
 def standard(workflow_run):
     spine = standard_spine(workflow_run)
@@ -113,6 +141,7 @@ def standard(workflow_run):
     return spine, discs, rows
 
 
+@pytest.mark.slow
 def test_discs_of_the_bundled_spine_are_closed_clear_of_bone_and_on_the_end_plates(standard):
     spine, discs, rows = standard
     assert [r["disc"] for r in rows] == ["L1_L2", "L2_L3", "L3_L4", "L4_L5"]
@@ -127,6 +156,7 @@ def test_discs_of_the_bundled_spine_are_closed_clear_of_bone_and_on_the_end_plat
         assert r["nodes_inside_bone"] == 0 and r["inverted"] == 0
 
 
+@pytest.mark.slow
 def test_discs_are_soft_tissue_in_the_ct(standard, workflow_run):
     """Against the image: the disc volume holds disc HU, well below the bodies' bone."""
     spine, discs, _ = standard
@@ -139,6 +169,7 @@ def test_discs_are_soft_tissue_in_the_ct(standard, workflow_run):
                                                                                    np.median(bone))
 
 
+@pytest.mark.slow
 def test_scoliosis_demo_discs_stay_out_of_interpenetrating_vertebrae(workflow_run):
     """The demo's personalised vertebrae overlap at the facets; the discs still keep clear."""
     base = workflow_run / "results/subjects/scoliosis_demo"
@@ -154,6 +185,7 @@ def test_scoliosis_demo_discs_stay_out_of_interpenetrating_vertebrae(workflow_ru
         check_disc(disc, spine[upper], spine[lower])
 
 
+@pytest.mark.slow
 def test_degenerate_pairs_warn_and_give_no_disc(standard, caplog):
     spine, _, _ = standard
     # a level missing between two vertebrae
@@ -177,12 +209,14 @@ def test_degenerate_pairs_warn_and_give_no_disc(standard, caplog):
         assert "no disc between L1 and L2" in caplog.text
 
 
+@pytest.mark.slow
 def test_default_run_has_no_discs(workflow_run):
     base = workflow_run / "results/subjects/scoliosis_demo"
     assert not (base / "discs").exists() and not (base / "discs.tsv").exists()
     assert "disc" not in pd.read_csv(base / "fe/materials.tsv", sep="\t")["material"].tolist()
 
 
+@pytest.mark.slow
 def test_disc_option_through_the_workflow_and_fe_files(workflow_run, tmp_path):
     """spine.discs on for a two-level subject, with its own disc material: the discs rule,
     the FE files with a disc part and its material, the viewer; the standard models reused."""
