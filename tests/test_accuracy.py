@@ -5,14 +5,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation import accuracy as A
-from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.fits import fit_affine, fit_rigid, fit_similarity, principal_stretches
 from vertebraflow.geometry.mesh import random_surface_points
 from vertebraflow.personalisation.surface_distance import TriangleSurface
 
-from test_control_points import LEVELS, smooth_mask
+from test_control_points import label_levels
 from oracles import point_to_surface_distance
 
 
@@ -25,12 +23,7 @@ def random_rotation(rng):
 @pytest.fixture(scope="module")
 def real():
     """L2, L3 and L4 of the bundled CT (reference label at 1 mm): surface and control points."""
-    out = {}
-    for lv in ("L2", "L3", "L4"):
-        m = smooth_mask(LEVELS[lv], spacing=1.0)
-        s = surface.marching_cubes(m)
-        out[lv] = (s, detect_control_points(m, s))
-    return out
+    return {lv: label_levels(1.0)[lv][1:] for lv in ("L2", "L3", "L4")}   # shared with tests/test_control_points.py
 
 
 # ------------------------------------------------------------------ distances

@@ -232,6 +232,7 @@ def test_cylinder_surface_and_tets(cyl):
 
 
 # ----------------------------------------------------------------------------- L3 at 0.5 mm
+@pytest.mark.slow
 def test_l3_surface_closed_and_tets_valid(l3_fine):
     m, r = l3_fine
     st = r["stats"]
@@ -252,6 +253,7 @@ def test_l3_surface_closed_and_tets_valid(l3_fine):
         assert key in st
 
 
+@pytest.mark.slow
 def test_l3_boundary_matches_plc_volume_and_reference_surface(l3_fine):
     m, r = l3_fine
     # the PLC given to TetGen: closed, and the tets fill exactly its volume
@@ -264,12 +266,12 @@ def test_l3_boundary_matches_plc_volume_and_reference_surface(l3_fine):
     assert h["mean"] < 0.1
 
 
-def test_vtu_roundtrip(l3_fine, tmp_path):
+def test_vtu_roundtrip(l3_coarse, tmp_path):
     import meshio
 
     from vertebraflow.io import read_ply, write_ply, write_vtu
 
-    _, r = l3_fine
+    _, r = l3_coarse
     # written as the cdt stage writes cdt.vtu and cdt_surface.ply (stages.standard.cdt)
     write_vtu(tmp_path / "cdt.vtu", r["nodes"], r["tets"])
     write_ply(tmp_path / "cdt_surface.ply", r["surface_vertices"], r["surface_faces"],
@@ -361,6 +363,7 @@ def test_auto_poisson_depth_follows_cell_size():
     assert cdt.auto_poisson_depth(pts, 0.75) == 8       # 136.4 cells
 
 
+@pytest.mark.slow
 def test_build_cdt_depth_follows_edge_length_not_voxel(cyl, l3_fine):
     # the depth comes from the remesh's target edge (1.2 mm by default), so a 0.5 mm
     # mask of a ~95 mm vertebra gets depth 7 like a 1 mm one (the voxel's depth 8

@@ -89,6 +89,7 @@ def test_points_table_errors_name_row_and_column(tmp_path):
     assert str(bad) in text and "row 2," not in text
 
 
+@pytest.mark.slow
 def test_points_table_validates_10000_subjects_at_once(tmp_path):
     """300,000 rows: one bad cell among them is found and named (vectorised checks)."""
     names = ["endplate_superior_center", "endplate_inferior_center", "left_pedicle_superior",

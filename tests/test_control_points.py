@@ -126,9 +126,10 @@ def label_levels(spacing):
     return out
 
 
-@pytest.fixture(scope="module", params=[0.5, 1.0], ids=["label_0.5mm", "label_1mm"])
+@pytest.fixture(scope="module", params=[pytest.param(0.5, marks=pytest.mark.slow), 1.0],
+                ids=["label_0.5mm", "label_1mm"])
 def levels(request):
-    """Both grids: the anatomy is checked on each."""
+    """Both grids: the anatomy is checked on each (the 0.5 mm one, ~4x the voxels, in the slow lane)."""
     return label_levels(request.param)
 
 
@@ -136,6 +137,12 @@ def levels(request):
 def fine_levels():
     """The 0.5 mm grid only: the variants (rotated, mirrored, ...) are checked against it."""
     return label_levels(0.5)
+
+
+@pytest.fixture(scope="module")
+def coarse_levels():
+    """The 1 mm grid: for what does not depend on the grid (the options, the errors)."""
+    return label_levels(1.0)
 
 
 # ----------------------------------------------------------------------------- per level: the six
@@ -243,15 +250,15 @@ def test_extended_points_are_the_extremes_they_name(levels, level):
             assert sign * ((q - c) @ e_s) > -6.0, (plate, q, c)
 
 
-def test_surface_computed_when_not_given(fine_levels):
-    mask, _, pts = fine_levels["L3"]
+def test_surface_computed_when_not_given(coarse_levels):
+    mask, _, pts = coarse_levels["L3"]
     again = detect_control_points(mask)
     for n in pts:
         assert np.linalg.norm(again[n] - pts[n]) < 1e-6
 
 
-def test_six_only_when_asked(fine_levels):
-    mask, surf, pts = fine_levels["L2"]
+def test_six_only_when_asked(coarse_levels):
+    mask, surf, pts = coarse_levels["L2"]
     six = detect_control_points(mask, surf, extended=False)
     assert list(six) == list(CONTROL_POINTS)
     for n in CONTROL_POINTS:
@@ -262,6 +269,7 @@ def test_six_only_when_asked(fine_levels):
 SWAP = {n: n.replace("left", "@").replace("right", "left").replace("@", "right") for n in CONTROL_POINTS + EXTENDED}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", ["L1", "L3", "L5"])
 def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
     mask, _, pts = fine_levels[level]
@@ -275,6 +283,7 @@ def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
     check_anatomy(got, level)
 
 
+@pytest.mark.slow
 def test_same_shape_other_index_order_gives_same_points(fine_levels):
     """A flipped array with a flipped direction matrix is the same physical vertebra."""
     mask, _, pts = fine_levels["L2"]
@@ -293,6 +302,7 @@ def test_same_shape_other_index_order_gives_same_points(fine_levels):
 
 @pytest.mark.parametrize("level,axis,degrees", [("L3", "y", 15.0), ("L5", "x", 15.0), ("L1", "z", 20.0),
                                                 ("L4", "x", -20.0), ("L2", "y", -18.0)])
+@pytest.mark.slow
 def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
     """15-20 degrees about each patient axis (L5's lordotic tilt made 15 degrees worse, ...)."""
     mask, _, pts = fine_levels[level]
@@ -304,6 +314,7 @@ def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
         assert np.linalg.norm(got[n] - expected) < 2.0, (n, got[n], expected)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_grid_spacing_does_not_move_the_points(level):
     """The same label at 0.5 mm and resampled to 1 mm: the points agree within 1.5 mm."""
@@ -346,8 +357,8 @@ def test_t12_cut_by_the_scan_is_flagged():
     assert top - pts["endplate_superior_center"][2] < 2.0
 
 
-def test_no_canal_or_empty_mask_raise(fine_levels):
-    mask, _, pts = fine_levels["L3"]
+def test_no_canal_or_empty_mask_raise(coarse_levels):
+    mask, _, pts = coarse_levels["L3"]
     a = sitk.GetArrayFromImage(mask)
     yy = inside_points(mask)[:, 1]
     # keep only the body: everything behind its centre + 10 mm removed (no arch, no canal)

@@ -173,6 +173,7 @@ def opened(real):
     return first_stage
 
 
+@pytest.mark.slow
 def test_l3_fine_falls_back_when_fast_simplification_breaks(monkeypatch, l3_fine):
     """A broken fast-simplification result (both sizes) or exception must not leak into the result."""
     v, f = l3_fine
@@ -207,6 +208,7 @@ def test_l3_fine_retries_fast_simplification_larger(monkeypatch, l3_fine):
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
 
 
+@pytest.mark.slow
 def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, l3_fine):
     v, f = l3_fine
     monkeypatch.setitem(dec._PRE, "fast-simplification", opened(dec._fast_simplify))
@@ -220,6 +222,7 @@ def test_l3_fine_falls_back_to_meshlab_when_all_first_stages_break(monkeypatch, 
     check_decimated(l3_fine, (vd, fd), 500, genus=1)
 
 
+@pytest.mark.slow
 def test_vtk_first_stage_broken_is_rejected(monkeypatch, l3_fine):
     v, f = l3_fine
     monkeypatch.setitem(dec._PRE, "vtk", opened(dec._pre_decimate))

@@ -15,13 +15,11 @@ import json
 import numpy as np
 import pytest
 
-from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation.kriging import KrigingDeformation
 from vertebraflow.io.control_points import CONTROL_POINTS
-from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.indices import level_measures, spine_indices
 
-from test_control_points import LEVELS, smooth_mask
+from test_control_points import LEVELS, label_levels
 from test_spine_model import LOCAL, LUMBAR, body_mesh, mirror, place, pose, synthetic_spine
 
 
@@ -181,12 +179,7 @@ def _truth(points, meshes):
 @pytest.fixture(scope="module")
 def standard():
     """L1-L5 standard models from the bundled CT (reference label, 1 mm): surface + control points."""
-    out = {}
-    for lv, label in LEVELS.items():
-        m = smooth_mask(label, spacing=1.0)
-        s = surface.marching_cubes(m)
-        out[lv] = (s, detect_control_points(m, s))
-    return out
+    return {lv: label_levels(1.0)[lv][1:] for lv in LEVELS}      # shared with tests/test_control_points.py
 
 
 #: imposed rotations per level: frontal (about the patient's AP axis), axial (about the
@@ -273,6 +266,7 @@ NOISE_TOLERANCE_DEG = {"six": {"cobb": 6.0, "lordosis": 6.0, "axial": 8.0},
                        "extended": {"cobb": 5.0, "lordosis": 8.0, "axial": 8.0}}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("point_set", ["six", "extended"])
 def test_rotated_real_vertebrae_with_1mm_noise(standard, point_set):
     names = list(CONTROL_POINTS) if point_set == "six" else None

@@ -20,6 +20,8 @@ from vertebraflow.segmentation.region import patient_aligned
 from conftest import LUMBAR_DICOM, LUMBAR_LABEL
 from ct_variants import label_box, neighbour_fraction, osteoporotic, water_bath, write_series
 
+pytestmark = pytest.mark.slow     # CT variants written as DICOM and segmented whole: minutes
+
 LEVELS = list(LUMBAR_LABEL)
 TEMPLATE = sorted(LUMBAR_DICOM.iterdir())[0]
 

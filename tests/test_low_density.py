@@ -19,6 +19,8 @@ from conftest import LUMBAR_DICOM, LUMBAR_LABEL
 from ct_variants import (contrast_aorta, label_box, leave_one_out_prior, neighbour_fraction, osteoporotic, severe,
                          water_bath, write_series)
 
+pytestmark = pytest.mark.slow     # CT variants written as DICOM and segmented whole: minutes
+
 LEVELS = list(LUMBAR_LABEL)
 TEMPLATE = sorted(LUMBAR_DICOM.iterdir())[0]
 

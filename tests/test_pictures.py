@@ -93,6 +93,7 @@ def test_spine_png_colours_each_level(workflow_run):
 
 
 # ------------------------------------------------------------------ viewers
+@pytest.mark.slow
 @needs_chromium
 def test_viewer_page_renders_in_chromium(tmp_path):
     meshes = [{"name": lv, "vertices": v, "faces": f} for lv, (v, f) in two_balls(tmp_path).items()]

@@ -79,6 +79,7 @@ def test_eos_along_scan_disagreement_is_the_row_difference():
     assert r["ray_gap_mm"] == pytest.approx(1.2, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_uncertainty_matches_monte_carlo():
     views = [make_view("projective", view_geometry(p, ISO)) for p in ("PA", "LL")]
     views[1] = make_view("projective", rotated(view_geometry("LL", ISO), 20.0))  # not orthogonal: correlated axes

@@ -338,6 +338,7 @@ def test_l3_isolated_mask_matches_reference_label(lumbar, spacing):
     assert cmp["areas"]["area_px_binary"].sum() == cmp["voxels_binary"]
 
 
+@pytest.mark.slow
 def test_isolate_thoracic_cuts_ribs():
     ct = _read_series(DATA / "thoracic_ct_dicom")
     box = (-95.0, 95.0, -165.0, -40.0, -801.5, -775.5)  # wide: ribs inside on both sides

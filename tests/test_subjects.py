@@ -17,7 +17,7 @@ from example_subjects import (  # tools/, on sys.path by conftest
 )
 
 from conftest import DATA
-from test_control_points import LEVELS, smooth_mask
+from test_control_points import label_levels
 from test_spine_model import LUMBAR, body_mesh, synthetic_spine
 
 PAPER = [DATA / "control_points" / f"paper_subject{i}.csv" for i in (1, 2)]
@@ -86,14 +86,8 @@ def test_paper_frame_read_through_the_mapping_is_a_rotation_of_ours():
 @pytest.fixture(scope="module")
 def detected():
     """Our detected six points of L1-L5 (the bundled CT's reference label, 1 mm)."""
-    from vertebraflow.meshing import marching_cubes as surface
-    from vertebraflow.personalisation.control_points import detect_control_points
-
-    out = {}
-    for lv in ("L1", "L2", "L3", "L4", "L5"):
-        m = smooth_mask(LEVELS[lv], spacing=1.0)
-        out[lv] = detect_control_points(m, surface.marching_cubes(m), extended=False)
-    return out
+    # the detector's six are the first six of its extended set (tests/test_control_points.py), shared with it
+    return {lv: {n: label_levels(1.0)[lv][2][n] for n in CONTROL_POINTS} for lv in ("L1", "L2", "L3", "L4", "L5")}
 
 
 @pytest.mark.parametrize("path", PAPER, ids=["subject1", "subject2"])

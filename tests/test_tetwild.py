@@ -48,6 +48,7 @@ def test_tetwild_tets_are_positive_and_leave_no_file(tmp_path, monkeypatch):
     assert mesh.hausdorff((bv, bf), (v, f))["max"] < 0.5  # within fTetWild's envelope of the input
 
 
+@pytest.mark.slow
 def test_tetgen_failure_falls_back_to_tetwild():
     v, f = overlapping_spheres()
     with pytest.raises(MeshingError, match="TetGen failed"):

@@ -27,7 +27,7 @@ def prism_model(poisson=0.0, tilt_deg=12.0):
 
 
 @needs_ccx
-@pytest.mark.parametrize("quadratic", [False, True], ids=["C3D4", "C3D10"])
+@pytest.mark.parametrize("quadratic", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["C3D4", "C3D10"])
 def test_tilted_prism_stiffness_is_e_a_over_h(tmp_path, quadratic):
     """A prism tilted 12 degrees off z, squashed along its own axis (no Poisson effect, so
     the fixed plates do not stiffen it): the reaction is E A d / h to 1e-6 and every
@@ -51,7 +51,7 @@ def test_tilted_prism_stiffness_is_e_a_over_h(tmp_path, quadratic):
 
 
 @needs_ccx
-@pytest.mark.parametrize("element", ["C3D4", "C3D10"])
+@pytest.mark.parametrize("element", ["C3D4", pytest.param("C3D10", marks=pytest.mark.slow)])
 def test_compression_model_builds_the_configured_element(tmp_path, element):
     """The virtual test's model of a bone part (a material per element, binned as fe_standard
     bins it) with either element type: E A / h on the nu = 0 prism; an unknown element type
