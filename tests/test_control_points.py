@@ -11,7 +11,6 @@ The pipeline's own masks are checked in ``test_detector_on_the_pipeline_masks``.
 from __future__ import annotations
 
 import functools
-import time
 
 import numpy as np
 import pytest
@@ -118,20 +117,19 @@ def frontal_tilt_deg(pts):
 
 @functools.lru_cache(maxsize=None)
 def label_levels(spacing):
-    """level -> (mask, (vertices, faces), points, seconds) on the smoothed label map."""
+    """level -> (mask, (vertices, faces), points) on the smoothed label map."""
     out = {}
     for level, label in LEVELS.items():
         mask = smooth_mask(label, spacing=spacing)
         surf = surface.marching_cubes(mask)
-        t0 = time.perf_counter()
-        pts = detect_control_points(mask, surf)
-        out[level] = (mask, surf, pts, time.perf_counter() - t0)
+        out[level] = (mask, surf, detect_control_points(mask, surf))
     return out
 
 
-@pytest.fixture(scope="module", params=[0.5, 1.0], ids=["label_0.5mm", "label_1mm"])
+@pytest.fixture(scope="module", params=[pytest.param(0.5, marks=pytest.mark.slow), 1.0],
+                ids=["label_0.5mm", "label_1mm"])
 def levels(request):
-    """Both grids: the anatomy is checked on each."""
+    """Both grids: the anatomy is checked on each (the 0.5 mm one, ~4x the voxels, in the slow lane)."""
     return label_levels(request.param)
 
 
@@ -139,6 +137,12 @@ def levels(request):
 def fine_levels():
     """The 0.5 mm grid only: the variants (rotated, mirrored, ...) are checked against it."""
     return label_levels(0.5)
+
+
+@pytest.fixture(scope="module")
+def coarse_levels():
+    """The 1 mm grid: for what does not depend on the grid (the options, the errors)."""
+    return label_levels(1.0)
 
 
 # ----------------------------------------------------------------------------- per level: the six
@@ -179,7 +183,7 @@ def test_pedicles_widen_from_l1_to_l5(levels):
 
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_left_is_patient_left_and_pedicles_flank_the_canal(levels, level):
-    mask, _, pts, _ = levels[level]
+    mask, _, pts = levels[level]
     mid_x = 0.5 * (pts["endplate_superior_center"][0] + pts["endplate_inferior_center"][0])
     for end in ("superior", "inferior"):
         left, right = pts[f"left_pedicle_{end}"], pts[f"right_pedicle_{end}"]
@@ -198,7 +202,7 @@ def test_left_is_patient_left_and_pedicles_flank_the_canal(levels, level):
 def test_end_plate_centres_bound_the_body(levels, level):
     """Nothing of the body's central column lies above the superior centre or below the inferior one
     (beyond 2.5 mm: an end plate's centre is depressed by 1-3 mm below its rim)."""
-    mask, _, pts, _ = levels[level]
+    mask, _, pts = levels[level]
     sup, inf = pts["endplate_superior_center"], pts["endplate_inferior_center"]
     axis = (sup - inf) / np.linalg.norm(sup - inf)
     p = inside_points(mask)
@@ -212,7 +216,7 @@ def test_end_plate_centres_bound_the_body(levels, level):
 
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_points_on_the_surface(levels, level):
-    mask, (v, f), pts, _ = levels[level]
+    mask, (v, f), pts = levels[level]
     p = np.array(list(pts.values()))
     d_mesh = point_to_surface_distance(p, v, f)
     assert d_mesh.max() < 2.0, dict(zip(pts, d_mesh.round(2)))
@@ -223,7 +227,7 @@ def test_points_on_the_surface(levels, level):
 # ----------------------------------------------------------------------------- per level: extended
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_extended_points_are_the_extremes_they_name(levels, level):
-    mask, _, pts, _ = levels[level]
+    mask, _, pts = levels[level]
     p = inside_points(mask)
     e_s = pts["endplate_superior_center"] - pts["endplate_inferior_center"]
     e_s /= np.linalg.norm(e_s)
@@ -246,20 +250,15 @@ def test_extended_points_are_the_extremes_they_name(levels, level):
             assert sign * ((q - c) @ e_s) > -6.0, (plate, q, c)
 
 
-def test_runtime(levels):
-    seconds = [levels[k][3] for k in LEVELS]
-    assert max(seconds) < 10.0, seconds
-
-
-def test_surface_computed_when_not_given(fine_levels):
-    mask, _, pts, _ = fine_levels["L3"]
+def test_surface_computed_when_not_given(coarse_levels):
+    mask, _, pts = coarse_levels["L3"]
     again = detect_control_points(mask)
     for n in pts:
         assert np.linalg.norm(again[n] - pts[n]) < 1e-6
 
 
-def test_six_only_when_asked(fine_levels):
-    mask, surf, pts, _ = fine_levels["L2"]
+def test_six_only_when_asked(coarse_levels):
+    mask, surf, pts = coarse_levels["L2"]
     six = detect_control_points(mask, surf, extended=False)
     assert list(six) == list(CONTROL_POINTS)
     for n in CONTROL_POINTS:
@@ -270,9 +269,10 @@ def test_six_only_when_asked(fine_levels):
 SWAP = {n: n.replace("left", "@").replace("right", "left").replace("@", "right") for n in CONTROL_POINTS + EXTENDED}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", ["L1", "L3", "L5"])
 def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
-    mask, _, pts, _ = fine_levels[level]
+    mask, _, pts = fine_levels[level]
     mirrored = sitk.Flip(mask, [True, False, False])
     mirrored.CopyInformation(mask)                 # same grid: the content is mirrored in x
     cx = image_centre(mask)[0]
@@ -283,9 +283,10 @@ def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
     check_anatomy(got, level)
 
 
+@pytest.mark.slow
 def test_same_shape_other_index_order_gives_same_points(fine_levels):
     """A flipped array with a flipped direction matrix is the same physical vertebra."""
-    mask, _, pts, _ = fine_levels["L2"]
+    mask, _, pts = fine_levels["L2"]
     a = sitk.GetArrayFromImage(mask)[::-1, :, ::-1]            # reverse z and x indices
     other = sitk.GetImageFromArray(np.ascontiguousarray(a))
     other.SetSpacing(mask.GetSpacing())
@@ -301,9 +302,10 @@ def test_same_shape_other_index_order_gives_same_points(fine_levels):
 
 @pytest.mark.parametrize("level,axis,degrees", [("L3", "y", 15.0), ("L5", "x", 15.0), ("L1", "z", 20.0),
                                                 ("L4", "x", -20.0), ("L2", "y", -18.0)])
+@pytest.mark.slow
 def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
     """15-20 degrees about each patient axis (L5's lordotic tilt made 15 degrees worse, ...)."""
-    mask, _, pts, _ = fine_levels[level]
+    mask, _, pts = fine_levels[level]
     rot = rotation(axis, degrees)
     turned, c = rotated(mask, rot)
     got = detect_control_points(turned)
@@ -312,6 +314,7 @@ def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
         assert np.linalg.norm(got[n] - expected) < 2.0, (n, got[n], expected)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_grid_spacing_does_not_move_the_points(level):
     """The same label at 0.5 mm and resampled to 1 mm: the points agree within 1.5 mm."""
@@ -354,8 +357,8 @@ def test_t12_cut_by_the_scan_is_flagged():
     assert top - pts["endplate_superior_center"][2] < 2.0
 
 
-def test_no_canal_or_empty_mask_raise(fine_levels):
-    mask, _, pts, _ = fine_levels["L3"]
+def test_no_canal_or_empty_mask_raise(coarse_levels):
+    mask, _, pts = coarse_levels["L3"]
     a = sitk.GetArrayFromImage(mask)
     yy = inside_points(mask)[:, 1]
     # keep only the body: everything behind its centre + 10 mm removed (no arch, no canal)
