@@ -38,7 +38,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io.files import read_ply  # noqa: E402
-from vertebraflow.io.control_points import CONTROL_POINTS, read_points  # noqa: E402
+from vertebraflow.anatomy import CONTROL_POINTS  # noqa: E402
+from vertebraflow.io.control_points import read_points  # noqa: E402
 from vertebraflow.personalisation.kriging import KrigingDeformation  # noqa: E402
 from vertebraflow.personalisation.surface_distance import TriangleSurface  # noqa: E402
 from vertebraflow.radiography.simulate import make_view, rotated, view_geometry  # noqa: E402

@@ -20,7 +20,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from vertebraflow.meshing import marching_cubes as surface
-from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS
+from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS
 from vertebraflow.personalisation.control_points import DetectionError, detect_control_points
 
 from conftest import LUMBAR_LABELS as LABELS

@@ -7,9 +7,9 @@ import jsonschema
 import numpy as np
 import pytest
 
+from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS, PAPER_NAMES, ControlPointError
 from vertebraflow.io.control_points import (
-    EXTENDED, CONTROL_POINTS, MAX_FILE_BYTES, PAPER_NAMES, ControlPointError,
-    ControlPointFileError, ControlPoints, read_point_pairs, read_points, write_csv,
+    MAX_FILE_BYTES, ControlPointFileError, ControlPoints, read_point_pairs, read_points, write_csv,
 )
 from vertebraflow.io.markups import MARKUPS_SCHEMA, MAX_JSON_DEPTH, write_markups_json
 

@@ -17,7 +17,7 @@ import pytest
 
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.personalisation.kriging import KrigingDeformation
-from vertebraflow.io.control_points import CONTROL_POINTS
+from vertebraflow.anatomy import CONTROL_POINTS
 from vertebraflow.personalisation.control_points import detect_control_points
 from vertebraflow.personalisation.indices import level_measures, spine_indices
 

@@ -421,7 +421,7 @@ def test_a_final_name_the_standard_lacks_is_refused_with_its_row(tmp_path, paper
 
 def test_the_names_both_give_are_used_at_least_the_six():
     """A standard with the extended set, a subject with the six and two more: eight points, exact there."""
-    from vertebraflow.io.control_points import EXTENDED
+    from vertebraflow.anatomy import EXTENDED
 
     rng = np.random.default_rng(4)
     names = list(CONTROL_POINTS) + list(EXTENDED)

@@ -7,9 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from vertebraflow.spine.model import (
-    LEVELS, level_label_map, level_order, read_multiblock, stack, write_multiblock,
-)
+from vertebraflow.anatomy import LEVELS, level_order
+from vertebraflow.spine.model import level_label_map, read_multiblock, stack, write_multiblock
 
 # ------------------------------------------------------------------ synthetic anatomical spine
 #: Six control points in a vertebra's own frame (mm; lateral=left, posterior, superior)

@@ -8,7 +8,8 @@ import pytest
 from scipy.spatial.distance import pdist
 
 from vertebraflow.personalisation.kriging import KrigingDeformation
-from vertebraflow.io.control_points import CONTROL_POINTS, read_point_pairs
+from vertebraflow.anatomy import CONTROL_POINTS
+from vertebraflow.io.control_points import read_point_pairs
 from vertebraflow.personalisation.fits import similarity_transform
 from vertebraflow.personalisation.indices import spine_indices, vertebra_axes
 

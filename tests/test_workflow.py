@@ -178,7 +178,8 @@ SUBJECTS = {"paper_subject1": ["L2"], "paper_subject2": ["L1"], "scoliosis_demo"
 
 @pytest.mark.parametrize("level", ["L1", "L2", "L3", "L4", "L5"])
 def test_landmarks_on_surface_left_is_left_superior_is_up(workflow_run, level):
-    from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS, read_points
+    from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS
+    from vertebraflow.io.control_points import read_points
 
     pts = read_points(std(workflow_run, level, "landmarks.csv"))
     assert list(pts) == list(CONTROL_POINTS) + list(EXTENDED)

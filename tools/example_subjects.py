@@ -32,11 +32,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import CONTROL_POINTS, ControlPoints, read_point_pairs
+from vertebraflow.anatomy import CONTROL_POINTS
+from vertebraflow.io.control_points import ControlPoints, read_point_pairs
 from vertebraflow.personalisation.fits import _as_array, similarity_transform
 from vertebraflow.personalisation.indices import (axial_rotation, coronal_angle, endplate_planes, sagittal_angle,
                                                   vertebra_axes)
-from vertebraflow.spine.model import sorted_levels
+from vertebraflow.anatomy import sorted_levels
 
 
 def apply_similarity(points, s, R, t):

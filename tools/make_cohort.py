@@ -25,7 +25,8 @@ sys.path.insert(0, str(REPO / "src"))
 
 import numpy as np  # noqa: E402
 
-from vertebraflow.io.control_points import CONTROL_POINTS, read_points, write_csv  # noqa: E402
+from vertebraflow.anatomy import CONTROL_POINTS  # noqa: E402
+from vertebraflow.io.control_points import read_points, write_csv  # noqa: E402
 from example_subjects import synthetic_cohort  # noqa: E402
 
 

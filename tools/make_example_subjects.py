@@ -33,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io import read_ply, write_json  # noqa: E402
-from vertebraflow.io.control_points import CONTROL_POINTS, read_points, write_csv  # noqa: E402
+from vertebraflow.anatomy import CONTROL_POINTS  # noqa: E402
+from vertebraflow.io.control_points import read_points, write_csv  # noqa: E402
 from example_subjects import paper_subject_fit, scoliosis_demo_final_points  # noqa: E402
 
 OUT = REPO / "data" / "subjects"

@@ -18,7 +18,8 @@ sys.path.insert(0, str(REPO / "src"))
 import numpy as np  # noqa: E402
 
 from vertebraflow.io import read_ply  # noqa: E402
-from vertebraflow.io.control_points import CONTROL_POINTS, read_points  # noqa: E402
+from vertebraflow.anatomy import CONTROL_POINTS  # noqa: E402
+from vertebraflow.io.control_points import read_points  # noqa: E402
 
 
 def main(level="L3"):

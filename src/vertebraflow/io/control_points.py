@@ -10,9 +10,10 @@ Two formats, chosen by the file name:
 * 3D Slicer Markups JSON (``.mrk.json`` or ``.json``): the control points of the
   file's ``Fiducial`` markups, label -> position (:mod:`vertebraflow.io.markups`).
 
-Names: the six stereo-radiographic points :data:`CONTROL_POINTS` and the optional
-:data:`EXTENDED` ones.  Files written with the reference paper's names (front/back of
-the end plate centre and of each pedicle) are read through :data:`PAPER_NAMES`:
+Names (:mod:`vertebraflow.anatomy`): the six stereo-radiographic points
+:data:`~vertebraflow.anatomy.CONTROL_POINTS` and the optional :data:`~vertebraflow.anatomy.EXTENDED`
+ones.  Files written with the reference paper's names (front/back of the end plate centre
+and of each pedicle) are read through :data:`~vertebraflow.anatomy.PAPER_NAMES`:
 *front* is the superior and *back* the inferior point (the paper's end plate
 "front/back" are 64.7 units apart, each pedicle's 40-41, and each pedicle "front"
 shares the x of the end plate "front": superior/inferior pairs, not anterior/posterior
@@ -26,137 +27,34 @@ Points come back as a :class:`ControlPoints` dict ``{name: np.array([x, y, z])}`
 mm) that also remembers its file and where each point is in it, so that later
 checks (:mod:`vertebraflow.personalisation.kriging`) can name the file and row of a bad point.
 
-Every problem is a :class:`ControlPointFileError` (a :class:`ControlPointError`, a
+Every problem is a :class:`ControlPointFileError` (a :class:`~vertebraflow.anatomy.ControlPointError`, a
 ``ValueError``) whose one-line message names the file, the row (CSV: the row number a
 spreadsheet shows, header = row 1) or control point (JSON:
 ``markups[i].controlPoints[j]``), and the offending value (shortened to
-:data:`MAX_VALUE_CHARS` characters).  Files larger than :data:`MAX_FILE_BYTES`, JSON
+:data:`~vertebraflow.anatomy.MAX_VALUE_CHARS` characters).  Files larger than :data:`MAX_FILE_BYTES`, JSON
 nested deeper than :data:`~vertebraflow.io.markups.MAX_JSON_DEPTH` and files with more than
 :data:`MAX_POINTS` points are refused before they are parsed.
 
-This module depends on numpy only, so the error classes and :data:`CONTROL_POINTS` live
-here and :mod:`vertebraflow.personalisation.kriging` re-exports them (no circular import).
+The result and the file error are shared with the markups reader (:mod:`vertebraflow.io._points`).
 """
 from __future__ import annotations
 
 import csv
 import io as _stdio
 import math
-import reprlib
 from pathlib import Path
 
 import numpy as np
 
-from vertebraflow.io import atomic_output
-
-#: The six stereo-radiographic control points per vertebra (Aubin et al. 1997), in the
-#: order files are written: centres of the superior and inferior end plates, superior
-#: and inferior extremities of each pedicle.
-CONTROL_POINTS = (
-    "endplate_superior_center",
-    "endplate_inferior_center",
-    "left_pedicle_superior",
-    "left_pedicle_inferior",
-    "right_pedicle_superior",
-    "right_pedicle_inferior",
-)
-
-#: The optional extended set (detected on every standard model; a subject file may give
-#: any of them): process tips and the end-plate rims.
-EXTENDED = (
-    "spinous_process_tip",
-    "left_transverse_process_tip",
-    "right_transverse_process_tip",
-    "left_superior_articular_tip",
-    "right_superior_articular_tip",
-    "left_inferior_articular_tip",
-    "right_inferior_articular_tip",
-    "endplate_superior_anterior",
-    "endplate_superior_posterior",
-    "endplate_superior_left",
-    "endplate_superior_right",
-    "endplate_inferior_anterior",
-    "endplate_inferior_posterior",
-    "endplate_inferior_left",
-    "endplate_inferior_right",
-)
-
-#: Every name the detector writes (a standard model given by the user may have others).
-ALL_NAMES = CONTROL_POINTS + EXTENDED
-
-#: The reference paper's names (Tables 2-3, the earlier releases' files) -> ours; see the
-#: module docstring for the evidence (front = superior, back = inferior, left <-> right).
-PAPER_NAMES = {
-    "endplate_center_front": "endplate_superior_center",
-    "endplate_center_back": "endplate_inferior_center",
-    "left_pedicle_front": "right_pedicle_superior",
-    "left_pedicle_back": "right_pedicle_inferior",
-    "right_pedicle_front": "left_pedicle_superior",
-    "right_pedicle_back": "left_pedicle_inferior",
-}
+from vertebraflow.anatomy import PAPER_NAMES, short_repr
+from vertebraflow.io._points import ControlPointFileError, ControlPoints, ordered_points, read_text
+from vertebraflow.io.files import atomic_output
+from vertebraflow.io.markups import read_markups
 
 #: Control point files larger than this are refused unread (a file of 21 points is ~2 KB).
 MAX_FILE_BYTES = 4 * 1024 * 1024
 #: Most points accepted in one file.
 MAX_POINTS = 1000
-#: Values quoted in error messages are cut to this many characters.
-MAX_VALUE_CHARS = 60
-
-
-
-_REPR = reprlib.Repr()   # Python 3.11: attributes, not constructor arguments
-_REPR.maxlevel, _REPR.maxtuple, _REPR.maxlist, _REPR.maxdict = 3, 6, 6, 6
-_REPR.maxstring = _REPR.maxother = _REPR.maxlong = MAX_VALUE_CHARS
-
-
-def _short(value, limit=MAX_VALUE_CHARS):
-    """A repr of ``value`` of at most ``limit`` characters, computed without building the whole repr
-    (a hostile file must not make a huge message, nor spend memory on one)."""
-    text = _REPR.repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
-
-
-class ControlPointError(ValueError):
-    """Control points are unusable; the message names the file and row when known.
-
-    Attributes ``path`` (file or ``None``), ``where`` (e.g. ``"row 4"`` or
-    ``"markups[0].controlPoints[2]"``, or ``None``) and ``landmark`` (or ``None``).
-    """
-
-    def __init__(self, message, path=None, where=None, landmark=None):
-        self.path = None if path is None else str(path)
-        self.where = where
-        self.landmark = landmark
-        self.detail = message
-        prefix = ", ".join(str(p) for p in (path, where) if p is not None)
-        if landmark is not None:
-            prefix = f"{prefix} (landmark {_short(landmark)})" if prefix else f"landmark {_short(landmark)}"
-        super().__init__(f"{prefix}: {message}" if prefix else message)
-
-
-class ControlPointFileError(ControlPointError):
-    """A landmark file cannot be read: missing, malformed, or a bad value in it."""
-
-
-class ControlPoints(dict):
-    """``{name: np.array([x, y, z])}`` (LPS mm) plus where each point came from.
-
-    ``path`` is the source file (``None`` if built in memory) and ``locations`` maps
-    each name to its place in that file (``"row 3"``, ``"markups[0].controlPoints[1]"``).
-    """
-
-    def __init__(self, points=(), path=None, locations=None, paper_names=None):
-        super().__init__(points)
-        self.path = None if path is None else str(path)
-        self.locations = dict(locations or {})
-        #: our name -> the paper's name the file used (empty when it used ours)
-        self.paper_names = dict(paper_names or {})
-
-    def location(self, name):
-        return self.locations.get(name)
-
-    def __reduce__(self):  # keep path/locations through pickling (e.g. multiprocessing)
-        return (type(self), (dict(self), self.path, self.locations, self.paper_names))
 
 
 # ------------------------------------------------------------------ reading
@@ -178,8 +76,6 @@ def read_points(path, prefix="") -> ControlPoints:
     if kind == "json":
         if prefix:
             raise ControlPointFileError(f"prefix {prefix!r} only applies to CSV files", path)
-        from vertebraflow.io.markups import read_markups  # markups.py builds on this module
-
         points = read_markups(path)
     else:
         points = _read_csv(path, prefix, delimiter="\t" if kind == "tsv" else ",")
@@ -219,15 +115,8 @@ def _kind(path):
     raise ControlPointFileError("unknown landmark file type; expected .csv, .tsv or .mrk.json", path)
 
 
-def _read_text(path):
-    try:
-        return path.read_text(encoding="utf-8-sig")  # tolerate a BOM (spreadsheet exports)
-    except UnicodeDecodeError as exc:
-        raise ControlPointFileError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path) from None
-
-
 def _read_csv(path, prefix, delimiter):
-    text = _read_text(path)
+    text = read_text(path)
     rows = list(csv.reader(_stdio.StringIO(text), delimiter=delimiter))
     # Row numbers as a spreadsheet shows them: the i-th line of the file is row i.
     numbered = [(i, [c.strip() for c in r]) for i, r in enumerate(rows, start=1)]
@@ -245,7 +134,7 @@ def _read_csv(path, prefix, delimiter):
         if not prefix and "initial_x" in lower:
             hint = "; this is a paired file: use read_point_pairs() or prefix='initial_'/'final_'"
         raise ControlPointFileError(
-            f"header {_short(header)} lacks column(s) {missing}; expected 'landmark,{','.join(coords)}'"
+            f"header {short_repr(header)} lacks column(s) {missing}; expected 'landmark,{','.join(coords)}'"
             f" (a header row is required){hint}", path, f"row {header_row}")
     dup_cols = sorted({h for h in lower if lower.count(h) > 1 and h})
     if dup_cols:
@@ -259,7 +148,7 @@ def _read_csv(path, prefix, delimiter):
             cells = cells[:-1]
         if len(cells) != len(header):
             raise ControlPointFileError(
-                f"has {len(cells)} field(s) but the header has {len(header)}: {_short(delimiter.join(cells))}",
+                f"has {len(cells)} field(s) but the header has {len(header)}: {short_repr(delimiter.join(cells))}",
                 path, where)
         name = cells[col["landmark"]]
         if not name:
@@ -280,34 +169,18 @@ def _number(value, path, where, name):
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise ControlPointFileError(f"value {_short(value)} is not a number", path, where, name) from None
+        raise ControlPointFileError(f"value {short_repr(value)} is not a number", path, where, name) from None
     if isinstance(value, bool):
-        raise ControlPointFileError(f"value {_short(value)} is not a number", path, where, name)
+        raise ControlPointFileError(f"value {short_repr(value)} is not a number", path, where, name)
     if not math.isfinite(number):
-        raise ControlPointFileError(f"value {_short(value)} is not finite", path, where, name)
+        raise ControlPointFileError(f"value {short_repr(value)} is not finite", path, where, name)
     return number
 
 
 # ------------------------------------------------------------------ writing
-def _ordered(points):
-    """(name, xyz) pairs, checked: names non-empty strings, 3 finite coordinates."""
-    out = []
-    for name, xyz in dict(points).items():
-        if not isinstance(name, str) or not name.strip() or name != name.strip() or "\n" in name:
-            raise ControlPointError(f"landmark name {_short(name)} must be a non-empty string without "
-                                    "surrounding whitespace")
-        arr = np.asarray(xyz, dtype=np.float64)
-        if arr.shape != (3,):
-            raise ControlPointError(f"position has shape {arr.shape}, expected (3,)", landmark=name)
-        if not np.all(np.isfinite(arr)):
-            raise ControlPointError(f"position {arr.tolist()} is not finite", landmark=name)
-        out.append((name, arr))
-    return out
-
-
 def write_csv(path, points):
     """Write ``{name: xyz}`` (LPS mm) as ``landmark,x,y,z`` CSV, atomically, exact round trip."""
-    items = _ordered(points)
+    items = ordered_points(points)
     buf = _stdio.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["landmark", "x", "y", "z"])

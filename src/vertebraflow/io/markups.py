@@ -1,10 +1,11 @@
 """3D Slicer Markups JSON (``.mrk.json``): read and write a vertebra's control points.
 
 Reading keeps the control points of the file's ``Fiducial`` markups, label -> position;
-``RAS`` files are converted to LPS (x and y negated), ``um`` coordinates to mm. Errors
-and the :class:`~vertebraflow.io.control_points.ControlPoints` result are those of
-:mod:`vertebraflow.io.control_points`, whose :func:`~vertebraflow.io.control_points.read_points`
-reads ``.json`` files through :func:`read_markups`.
+``RAS`` files are converted to LPS (x and y negated), ``um`` coordinates to mm. The errors
+and the :class:`~vertebraflow.io.control_points.ControlPoints` result are shared with the
+CSV reader through :mod:`vertebraflow.io._points`;
+:func:`~vertebraflow.io.control_points.read_points` reads ``.json`` files through
+:func:`read_markups`.
 """
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ import re
 
 import numpy as np
 
-from vertebraflow.io import atomic_output
-from vertebraflow.io.control_points import ControlPointFileError, ControlPoints, _ordered, _read_text, _short
+from vertebraflow.anatomy import short_repr
+from vertebraflow.io._points import ControlPointFileError, ControlPoints, ordered_points, read_text
+from vertebraflow.io.files import atomic_output
 
 #: Deepest JSON nesting accepted (a Slicer point list is 5 deep).
 MAX_JSON_DEPTH = 32
@@ -40,7 +42,7 @@ def _json_depth(text):
 
 def read_markups(path):
     """Fiducial control points of a 3D Slicer markups JSON file (LPS mm), as :class:`ControlPoints`."""
-    text = _read_text(path)
+    text = read_text(path)
     depth = _json_depth(text)
     if depth > MAX_JSON_DEPTH:
         raise ControlPointFileError(f"JSON nested {depth} deep; a markups file is at most {MAX_JSON_DEPTH} deep", path)
@@ -64,7 +66,7 @@ def read_markups(path):
         found_fiducial = True
         system = markup.get("coordinateSystem", "LPS")  # the schema's default
         if system not in ("LPS", "RAS"):
-            raise ControlPointFileError(f"coordinateSystem {_short(system)}; expected 'LPS' or 'RAS'", path, mwhere)
+            raise ControlPointFileError(f"coordinateSystem {short_repr(system)}; expected 'LPS' or 'RAS'", path, mwhere)
         scale = _unit_scale(markup.get("coordinateUnits", "mm"), path, mwhere)
         flip = np.array([-1.0, -1.0, 1.0]) if system == "RAS" else np.ones(3)
         cps = markup.get("controlPoints", [])
@@ -76,16 +78,16 @@ def read_markups(path):
                 raise ControlPointFileError("control point is not a JSON object", path, where)
             name = cp.get("label")
             if not isinstance(name, str) or not name.strip():
-                raise ControlPointFileError(f"missing or empty 'label' ({_short(name)})", path, where)
+                raise ControlPointFileError(f"missing or empty 'label' ({short_repr(name)})", path, where)
             name = name.strip()
             if name in points:
                 raise ControlPointFileError(f"label repeated (first at {locations[name]})", path, where, name)
             status = cp.get("positionStatus", "defined")
             if status != "defined":
-                raise ControlPointFileError(f"point not placed (positionStatus {_short(status)})", path, where, name)
+                raise ControlPointFileError(f"point not placed (positionStatus {short_repr(status)})", path, where, name)
             pos = cp.get("position")
             if not isinstance(pos, list) or len(pos) != 3:
-                raise ControlPointFileError(f"'position' {_short(pos)} is not a list of 3 numbers", path, where, name)
+                raise ControlPointFileError(f"'position' {short_repr(pos)} is not a list of 3 numbers", path, where, name)
             xyz = [_json_number(v, path, f"{where}.position[{k}]", name) for k, v in enumerate(pos)]
             points[name] = np.array(xyz, dtype=np.float64) * flip * scale
             locations[name] = where
@@ -98,9 +100,9 @@ def read_markups(path):
 
 def _json_number(value, path, where, name):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ControlPointFileError(f"value {_short(value)} is not a number", path, where, name)
+        raise ControlPointFileError(f"value {short_repr(value)} is not a number", path, where, name)
     if not math.isfinite(value):  # json accepts NaN/Infinity literals
-        raise ControlPointFileError(f"value {_short(value)} is not finite", path, where, name)
+        raise ControlPointFileError(f"value {short_repr(value)} is not finite", path, where, name)
     return float(value)
 
 
@@ -110,7 +112,7 @@ def _unit_scale(units, path, where):
         return 1.0
     if code == "um":
         return 1e-3
-    raise ControlPointFileError(f"coordinateUnits {_short(units)}; expected 'mm' or 'um'", path, where)
+    raise ControlPointFileError(f"coordinateUnits {short_repr(units)}; expected 'mm' or 'um'", path, where)
 
 
 def write_markups_json(path, points, description=None):
@@ -118,7 +120,7 @@ def write_markups_json(path, points, description=None):
 
     ``description`` (optional) is stored on every control point, e.g. the subject.
     """
-    items = _ordered(points)
+    items = ordered_points(points)
     control_points = [{
         "id": str(i),
         "label": name,

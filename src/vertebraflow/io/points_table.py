@@ -10,7 +10,7 @@ The table is recognised by its header (:func:`is_points_table`), so the ``subjec
 config key names either sheet. Validation is vectorised (pandas), so 300,000 rows are
 checked in about a second, and every problem names its row (the row a spreadsheet shows:
 header = row 1) and column. Landmark names are those of control point files
-(:data:`~vertebraflow.io.control_points.ALL_NAMES`, or the paper's names).
+(:data:`~vertebraflow.anatomy.ALL_NAMES`, or the paper's names).
 """
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vertebraflow.io.control_points import ALL_NAMES, PAPER_NAMES, ControlPoints
+from vertebraflow.anatomy import ALL_NAMES, PAPER_NAMES
+from vertebraflow.io.control_points import ControlPoints
 
 COLUMNS = ("subject", "level", "landmark", "x", "y", "z")
 OPTIONAL = ("coordinate_system",)

@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from vertebraflow.io.control_points import CONTROL_POINTS
+from vertebraflow.anatomy import CONTROL_POINTS
 from .fits import FITS
 from vertebraflow.geometry.mesh import random_surface_points
 
@@ -56,7 +56,7 @@ def pairs_of_levels(levels_by_scan, all_pairs=False):
     neighbours, both directions: L1->L2, L2->L1, ...), or every ordered pair of
     different levels of a scan with ``all_pairs``.
     """
-    from vertebraflow.spine.model import level_order, sorted_levels
+    from vertebraflow.anatomy import level_order, sorted_levels
 
     out = []
     for levels in levels_by_scan.values():
@@ -112,7 +112,7 @@ class Level:
     """One level prepared for the table: its surface indexed, points sampled on it."""
 
     def __init__(self, name, surface, points, samples=SAMPLES, seed=0):
-        from vertebraflow.spine.model import level_order
+        from vertebraflow.anatomy import level_order
 
         self.vertices, self.faces = (np.asarray(a) for a in surface)
         self.name, self.points = name, points
@@ -138,7 +138,7 @@ def summary(d):
 
 def noise(names, sigma, trial, pair_index, seed=0):
     """Gaussian noise (N, 3) on the target's points, the same for every method and point set."""
-    from vertebraflow.io.control_points import ALL_NAMES
+    from vertebraflow.anatomy import ALL_NAMES
 
     order = sorted(set(ALL_NAMES) | set(names), key=lambda n: (n not in ALL_NAMES, n))
     rng = np.random.default_rng([seed, pair_index, int(round(sigma * 1000)), trial])

@@ -46,7 +46,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage as ndi
 
-from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS, ControlPoints
+from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS
+from vertebraflow.io.control_points import ControlPoints
 from .frame import (WORK_SPACING_MM, FrameGrid, DetectionError, analyse, largest, mask_frame, prepare_mask,
                     touches_border)
 

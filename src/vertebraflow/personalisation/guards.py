@@ -1,6 +1,6 @@
 """Plausibility of a personalisation: refuse impossible subject points, warn about odd results.
 
-Refusals (:class:`~vertebraflow.io.control_points.ControlPointError`, naming the subject's
+Refusals (:class:`~vertebraflow.anatomy.ControlPointError`, naming the subject's
 file and row): :func:`check_subject_points`, after the checks of
 :class:`~vertebraflow.personalisation.kriging.KrigingDeformation` (coincident, collinear, coplanar,
 out-of-range points):
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import CONTROL_POINTS, ControlPointError
+from vertebraflow.anatomy import CONTROL_POINTS, ControlPointError
 from .fits import fit_affine, principal_stretches, similarity_transform
 from .overlap import ClosedSurface, interpenetration
 

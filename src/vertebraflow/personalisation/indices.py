@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import CONTROL_POINTS
+from vertebraflow.anatomy import CONTROL_POINTS
 
 #: End plate vertices: within this distance (mm) of the plate centre across the superior axis.
 ENDPLATE_RADIUS_MM = 12.0
@@ -199,7 +199,7 @@ def spine_indices(points_by_level, surfaces_by_level=None) -> dict:
     ``points_by_level``: ``{level: {name: (3,)}}``; ``surfaces_by_level``: ``{level:
     (vertices, faces)}`` of the personalised vertebrae (else the rim points are used).
     """
-    from vertebraflow.spine.model import canonical_level, sorted_levels
+    from vertebraflow.anatomy import canonical_level, sorted_levels
 
     if not points_by_level:
         raise ValueError("no levels given")

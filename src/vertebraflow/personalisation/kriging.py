@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import CONTROL_POINTS, ControlPointError, ControlPoints  # noqa: F401  (re-exported)
+from vertebraflow.anatomy import CONTROL_POINTS, ControlPointError  # noqa: F401  (re-exported)
+from vertebraflow.io.control_points import ControlPoints  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.point_checks import MAX_COORDINATE_MM  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.point_checks import PointSet as _PointSet
 from vertebraflow.personalisation.point_checks import check_flat as _check_flat

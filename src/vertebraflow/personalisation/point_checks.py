@@ -2,15 +2,15 @@
 
 Which names are used (those both sets give, at least the required ones), and refusals
 of unusable points: not finite, out of range, coincident, all on a line or a plane.
-Every refusal is a :class:`~vertebraflow.io.control_points.ControlPointError` that names the
+Every refusal is a :class:`~vertebraflow.anatomy.ControlPointError` that names the
 file and the row (or markups point) of the point at fault, and the name the file used
-when it wrote the paper's names (:data:`~vertebraflow.io.control_points.PAPER_NAMES`).
+when it wrote the paper's names (:data:`~vertebraflow.anatomy.PAPER_NAMES`).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.io.control_points import ALL_NAMES, ControlPointError
+from vertebraflow.anatomy import ALL_NAMES, ControlPointError
 
 #: Control point coordinates beyond this (mm, 100 m) are refused: no patient frame reaches them,
 #: and the kriging system's arithmetic loses all precision long before 1e300.

@@ -11,7 +11,7 @@ import csv
 import math
 from pathlib import Path
 
-from vertebraflow.io.control_points import CONTROL_POINTS, EXTENDED
+from vertebraflow.anatomy import CONTROL_POINTS, EXTENDED
 from vertebraflow.radiography.errors import RadiographError
 
 VIEWS = ("frontal", "lateral")
@@ -49,7 +49,7 @@ def _parse_row(path, i, row, default_sigma_px):
         raise RadiographError(f"{where}: empty level")
     if landmark not in CONTROL_POINTS + EXTENDED:
         raise RadiographError(f"{where}: unknown landmark {landmark!r}; expected one of {list(CONTROL_POINTS)} "
-                              "or the extended set (vertebraflow.io.control_points.EXTENDED)")
+                              "or the extended set (vertebraflow.anatomy.EXTENDED)")
     if view not in VIEWS:
         raise RadiographError(f"{where}: view {view!r} must be one of {list(VIEWS)}")
     uv = tuple(_number(where, row, k) for k in ("u", "v"))

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
-from vertebraflow.io.control_points import CONTROL_POINTS, read_points
+from vertebraflow.anatomy import CONTROL_POINTS
+from vertebraflow.io.control_points import read_points
 from vertebraflow.io.files import read_ply
 from vertebraflow.personalisation.fits import similarity_transform
 from vertebraflow.radiography.annotations import VIEWS, read_annotations

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import SimpleITK as sitk
 
-from vertebraflow.spine.model import canonical_level, level_order
+from vertebraflow.anatomy import canonical_level, level_order
 
 from .errors import SegmentationError
 from .prior import ShapePrior

@@ -188,7 +188,7 @@ COLUMNS = ["disc", "upper", "lower", "status", "reason", "nodes", "tetrahedra", 
 def adjacent_pairs(levels):
     """``[(upper, lower, reason)]`` of consecutive levels (anatomical order); ``reason`` is
     None for adjacent levels, else why they get no disc (a level missing between them)."""
-    from vertebraflow.spine.model import LEVELS, canonical_level, level_order, sorted_levels
+    from vertebraflow.anatomy import LEVELS, canonical_level, level_order, sorted_levels
 
     order = sorted_levels(levels)
     out = []
@@ -234,7 +234,7 @@ def disc_files(folder):
     """``[(upper, lower, path)]`` of the ``{upper}_{lower}.vtu`` in a discs folder, cranial first."""
     from pathlib import Path
 
-    from vertebraflow.spine.model import level_order
+    from vertebraflow.anatomy import level_order
 
     out = []
     for path in Path(folder).glob("*.vtu"):

@@ -1,55 +1,21 @@
-"""The stacked spine: level names and order, one mesh, the multiblock (pictures: ``render``).
+"""The stacked spine: one mesh, the multiblock (pictures: ``render``).
 
 All coordinates are patient mm, LPS (+x patient Left, +y Posterior, +z Superior), as
-everywhere in the workflow.  Levels are named ``C1..C7``, ``T1..T12``, ``L1..L5``,
-``S1`` and always handled in anatomical order (cranial first), see :func:`level_order`.
+everywhere in the workflow.  Levels are stacked in anatomical order (cranial first), see
+:func:`vertebraflow.anatomy.level_order`.
 The spinal indices (Cobb angle, lordosis, kyphosis, axial rotations) are measured by
 :mod:`vertebraflow.personalisation.indices`.
 """
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-#: All level names in anatomical order (cranial first); the index is the level label.
-LEVELS = tuple([f"C{i}" for i in range(1, 8)] + [f"T{i}" for i in range(1, 13)]
-               + [f"L{i}" for i in range(1, 6)] + ["S1"])
-_LEVEL_INDEX = {name: i for i, name in enumerate(LEVELS)}
-_LEVEL_RE = re.compile(r"^(?:vertebrae_)?([CTLS])(\d{1,2})$", re.IGNORECASE)
-
-
-def level_order(name) -> int:
-    """Anatomical index of a level name: ``C1`` -> 0 ... ``C7`` -> 6, ``T1`` -> 7 ...
-    ``T12`` -> 18, ``L1`` -> 19 ... ``L5`` -> 23, ``S1`` -> 24.
-
-    Case-insensitive; TotalSegmentator's ``vertebrae_L3`` is accepted too.  Use as a
-    sort key: ``sorted(levels, key=level_order)``.  Raises ``ValueError`` otherwise.
-    """
-    return _LEVEL_INDEX[canonical_level(name)]
-
-
-def canonical_level(name) -> str:
-    """``'l3'``, ``'vertebrae_L3'`` -> ``'L3'``; ``ValueError`` for an unknown level."""
-    m = _LEVEL_RE.match(str(name).strip())
-    if m:
-        canon = f"{m.group(1).upper()}{int(m.group(2))}"
-        if canon in _LEVEL_INDEX:
-            return canon
-    raise ValueError(f"unknown vertebra level {name!r}; expected one of C1..C7, T1..T12, L1..L5, S1")
-
-
-def sorted_levels(levels):
-    """Level names sorted cranial -> caudal (names kept as given); duplicates rejected."""
-    levels = list(levels)
-    canon = [canonical_level(n) for n in levels]
-    if len(set(canon)) != len(canon):
-        raise ValueError(f"level given twice: {levels}")
-    return sorted(levels, key=level_order)
+from vertebraflow.anatomy import canonical_level, level_order, sorted_levels
 
 
 # ------------------------------------------------------------------ one mesh, one multiblock

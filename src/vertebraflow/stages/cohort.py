@@ -25,7 +25,7 @@ INDEX_COLUMNS = ["subject", "levels", "cobb_deg", "cobb_upper_level", "cobb_lowe
 
 def indices_row(subject, measured, rows):
     """One row of ``results/tables/indices.tsv`` from a subject's indices and deformation rows."""
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     levels = sorted_levels(measured["per_level"])
     out = {"subject": subject, "levels": ",".join(levels),
@@ -40,7 +40,7 @@ def indices_row(subject, measured, rows):
 
 def index_columns(rows):
     """The indices table's columns: fixed ones, each level's axial rotation (spine order), warnings."""
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     levels = sorted_levels({k[len("axial_rotation_"):-len("_deg")] for r in rows for k in r
                             if k.startswith("axial_rotation_")})
@@ -76,7 +76,7 @@ def personalise_batch(subjects, standard_paths, *, status, deformation, indices,
     too, from the same in-memory result, and their list to ``manifest``. Returns the status rows.
     """
     from vertebraflow.io.points_table import read_subject_points
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     kriging = {"drift": drift, "kernel": kernel, "nugget": nugget, "prealign": prealign}
     standards = read_standards(sorted_levels({lv for lvs in subjects.values() for lv in lvs}), standard_paths)

@@ -91,7 +91,7 @@ def fe_subject(subject, levels, vertebrae_dir, standard_materials, *, inp, msh, 
     ``control_points`` (``{level: file or points table}``) adds each vertebra's regions and axes (``axes`` JSON)."""
     from vertebraflow.fe.material import read_material_vtu
     from vertebraflow.io.points_table import read_subject_points
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     order = sorted_levels(levels)
     vtus = {lv: Path(vertebrae_dir) / f"{lv}.vtu" for lv in order}
@@ -179,7 +179,7 @@ def viewer_subject(subject, levels, vertebrae_dir, control_points, html_path, di
     """Interactive page of a subject's spine: each personalised vertebra and its control
     points (and its intervertebral discs, from :func:`..subject.discs_subject`'s folder)."""
     from vertebraflow.io.points_table import read_subject_points
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     order = sorted_levels(levels)
     surfaces = {lv: io.read_ply(Path(vertebrae_dir) / f"{lv}.ply") for lv in order}

@@ -100,13 +100,13 @@ def personalise_vertebrae(subject, levels, standards, control_points, timer=None
     table's rows with interpenetration of adjacent levels and plausibility ``warnings``.
     ``timer`` (optional) is a dict that gathers CPU seconds by step.
     """
-    from vertebraflow.spine import model as spine
+    from vertebraflow.anatomy import level_order, sorted_levels
     from vertebraflow.personalisation.guards import warnings_for
     from vertebraflow.personalisation.overlap import ClosedSurface, interpenetration
 
     timer = {} if timer is None else timer
     moved, rows, points = {}, {}, {}
-    order = spine.sorted_levels(levels)
+    order = sorted_levels(levels)
     for level in order:
         moved[level], rows[level], points[level] = personalise_level(
             standards[level]["initial"], control_points[level], standards[level], subject, level,
@@ -117,7 +117,7 @@ def personalise_vertebrae(subject, levels, standards, control_points, timer=None
     for level in order:
         rows[level] |= {"interpenetration_mm": 0.0, "interpenetration_with": ""}
     for upper, lower in zip(order, order[1:]):
-        if spine.level_order(lower) - spine.level_order(upper) != 1:
+        if level_order(lower) - level_order(upper) != 1:
             continue
         depth = interpenetration(surfaces[upper], surfaces[lower])
         for level, other in ((upper, lower), (lower, upper)):
@@ -185,6 +185,7 @@ def stack_spine(subject, surfaces, decimated, points, *, vtm, ply, png, indices,
     (:mod:`vertebraflow.personalisation.indices`) unless ``measured`` holds them already
     (a batch's). A path given as None is not written (a batch writes the outputs chosen).
     """
+    from vertebraflow.anatomy import sorted_levels
     from vertebraflow.spine import model as spine
     from vertebraflow.personalisation.indices import spine_indices
     from vertebraflow.views.render import render_spine
@@ -197,7 +198,7 @@ def stack_spine(subject, surfaces, decimated, points, *, vtm, ply, png, indices,
         io.write_ply(ply, v, f, normals=mesh.vertex_normals(v, f), point_data={"level": label})
     if png is not None:
         render_spine(surfaces, png, landmarks_by_level=points,
-                     title=f"{subject}: personalised vertebrae {', '.join(spine.sorted_levels(levels))}")
+                     title=f"{subject}: personalised vertebrae {', '.join(sorted_levels(levels))}")
     if indices is None:
         return
     measured = spine_indices(points, surfaces) if measured is None else \
@@ -273,7 +274,7 @@ def discs_subject(subject, levels, vertebrae_dir, control_points, *, discs_dir, 
     from vertebraflow.spine.discs import COLUMNS, build_discs, pair_name
     from vertebraflow.io.points_table import read_subject_points
     from vertebraflow.views.render import render_spine
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
     from vertebraflow.geometry.tets import boundary_surface
 
     cfg = disc or {}

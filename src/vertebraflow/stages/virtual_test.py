@@ -137,7 +137,7 @@ def virtual_test_subject(subject, levels, vertebrae_dir, standard_materials, con
                          material=None, threads=1, config=None):
     """Each personalised vertebra of a subject tested alone as a standard level is (its
     standard model's materials, its own end plates and axes): one row per level in ``table``."""
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
     from vertebraflow.io.points_table import read_subject_points
     from vertebraflow.stages.export import subject_part
 

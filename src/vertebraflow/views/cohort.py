@@ -21,7 +21,7 @@ def cohort_figure(indices, deformation, png):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     ind = pd.read_csv(indices, sep="\t")
     rows = pd.read_csv(deformation, sep="\t", keep_default_na=False)

@@ -253,7 +253,7 @@ def render_spine(meshes_by_level, path, title, landmarks_by_level=None, height=1
     scale, each vertebra in its own colour with its level written beside it, and the
     control points as red spheres; ``discs`` (``{name: (vertices, faces)}``, optional)
     drawn in :data:`DISC_COLOUR`, unlabelled."""
-    from vertebraflow.spine.model import sorted_levels
+    from vertebraflow.anatomy import sorted_levels
 
     try:
         levels = sorted_levels(meshes_by_level)
