@@ -10,6 +10,15 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def schema_material(material=None):
+    """The ``material`` config section as the workflow reads it: ``material`` with the schema's defaults."""
+    from snakemake.utils import validate
+
+    config = {"material": dict(material or {})}
+    validate(config, schema=str(REPO / "workflow" / "schemas" / "config.schema.yaml"))
+    return config["material"]
 DATA = REPO / "data"
 LUMBAR_DICOM = DATA / "ct" / "lumbar_ct_dicom"
 THORACIC_DICOM = DATA / "ct" / "thoracic_ct_dicom"

@@ -238,13 +238,13 @@ def test_markups_point_is_named(tmp_path):
 
 
 def test_singular_system_from_scipy_is_reraised(tmp_path, monkeypatch):
-    import scipy.interpolate
+    import vertebraflow.personalisation.kriging as kr
 
     class Singular:
         def __init__(self, *a, **k):
             raise np.linalg.LinAlgError("Singular matrix.")
 
-    monkeypatch.setattr(scipy.interpolate, "RBFInterpolator", Singular)
+    monkeypatch.setattr(kr, "RBFInterpolator", Singular)
     path = _paired(tmp_path)
     with pytest.raises(ControlPointError, match="singular") as err:
         _fit(path)

@@ -11,7 +11,7 @@ from vertebraflow.fe import material as mat
 from vertebraflow.meshing.tetmesh import tetrahedralize
 from vertebraflow.geometry.mesh import from_polydata
 
-from conftest import LUMBAR_DICOM
+from conftest import LUMBAR_DICOM, schema_material
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +88,7 @@ def test_floor_cap_and_cortical_law():
     np.testing.assert_allclose(cortical.modulus([0.5, 1.5]), [4730 * 0.5 ** 1.56, 10000 * 1.5 ** 2])
     with pytest.raises(mat.MaterialError, match="ash_to_apparent = 0"):
         mat.MaterialLaw(ash_fraction=0.0)
-    from_cfg = mat.MaterialLaw.from_config({"law": {"coefficient_mpa": 2000}, "calibration": {"intercept_g_cm3": 0.1}})
+    from_cfg = mat.MaterialLaw.from_config(schema_material({"law": {"coefficient_mpa": 2000}, "calibration": {"intercept_g_cm3": 0.1}}))
     assert (from_cfg.coefficient_mpa, from_cfg.exponent, from_cfg.intercept_g_cm3) == (2000.0, 1.56, 0.1)
 
 

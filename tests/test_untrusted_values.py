@@ -17,7 +17,7 @@ from vertebraflow.fe.material import MaterialLaw, implausible_material, map_mate
 from vertebraflow.workflow.config import coerce_config
 from vertebraflow.workflow.sheets import SheetError, load_subjects, load_vertebrae
 
-from conftest import REPO
+from conftest import REPO, schema_material
 from test_material import ball_tets
 
 SUBJECTS = REPO / "workflow" / "schemas" / "subjects.schema.yaml"
@@ -135,7 +135,7 @@ def ball_in_bone():
 def test_a_mapped_model_unlike_bone_is_warned_about_naming_the_level(ball_in_bone, cfg, warning):
     nodes, tets, img = ball_in_bone
     checked(yaml.safe_dump({"material": cfg}))  # each value within its bounds
-    law = MaterialLaw.from_config(cfg)
+    law = MaterialLaw.from_config(schema_material(cfg))
     warnings = implausible_material(map_material(nodes, tets, img, law), law, "L3")
     if warning is None:
         assert warnings == []
@@ -153,5 +153,5 @@ def test_the_fe_stage_logs_the_warning(tmp_path, ball_in_bone, caplog):
         fe_standard("L3", tmp_path / "cdt.vtu", tmp_path / "volume.nii.gz", tmp_path / "material.vtu",
                     inp=tmp_path / "L3.inp", msh=tmp_path / "L3.msh", feb=tmp_path / "L3.feb",
                     materials=tmp_path / "materials.tsv",
-                    material={"calibration": {"slope_g_cm3_per_hu": 0.0001, "intercept_g_cm3": -0.1}})
+                    material=schema_material({"calibration": {"slope_g_cm3_per_hu": 0.0001, "intercept_g_cm3": -0.1}}))
     assert "material: L3: 100.0% of the elements are at the density floor" in caplog.text

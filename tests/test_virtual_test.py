@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from conftest import schema_material
 from tests.test_fe_regions import tilted_prism
 from vertebraflow.fe import compression, export as fe, regions, strength
 from vertebraflow.stages.virtual_test import DEFAULTS, compression_model, solve_compression
@@ -59,7 +60,7 @@ def test_compression_model_builds_the_configured_element(tmp_path, element):
     nodes, tets, points, _, area, h = tilted_prism(tilt_deg=12.0)
     part = fe.FEPart("L3", nodes, tets, np.full(len(tets), E_MPA), np.full(len(tets), 1.0))
     cfg = {**DEFAULTS, "element": element}
-    inp, reg = compression_model(part, points, cfg, {"poisson_ratio": 0.0}, tmp_path)
+    inp, reg = compression_model(part, points, cfg, schema_material({"poisson_ratio": 0.0}), tmp_path)
     out, _, _ = solve_compression(inp, "L3", reg["frame"]["superior"], cfg["displacement_mm"],
                                   reg["summary"]["height_mm"], cfg=cfg)
     assert out["element_type"] == element

@@ -32,11 +32,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import meshio
 import numpy as np
 
+from vertebraflow.fe.abaqus_text import mesh_text, rows_text
 from vertebraflow.fe.material import bin_materials
 from vertebraflow.fe.regions import FACE_NUMBER
 from vertebraflow.geometry.tets import _TET_FACES, tet_volumes
+from vertebraflow.io import atomic_output, write_rows_tsv
 
 #: g/cm^3 -> tonne/mm^3
 DENSITY_TO_TONNE_MM3 = 1e-9
@@ -204,9 +207,6 @@ def write_abaqus(model: FEModel, path, heading="vertebraflow", step=None):
     SECTION per material (the mesh and sets as meshio writes them,
     :mod:`vertebraflow.fe.abaqus_text`; the other keywords, which meshio does not know,
     are appended), then ``step`` (lines, e.g. a load case)."""
-    from vertebraflow.fe.abaqus_text import mesh_text
-    from vertebraflow.io import atomic_output
-
     # parts and materials are contiguous blocks of elements (and parts of nodes): GENERATE ranges
     # (CalculiX, Abaqus and meshio read them) instead of every id twice, a quarter of the file
     elsets = {name: model.part_elements(name) for name in model.part_names}
@@ -245,10 +245,6 @@ def write_gmsh(model: FEModel, path):
     section that ties elements to physical groups, and its ASCII element data is
     unreadable with NumPy 2 (checked with meshio 5.3.5).
     """
-    import meshio
-
-    from vertebraflow.io import atomic_output
-
     e = np.array([m["modulus_mpa"] for m in model.materials])[model.element_material]
     rho = np.array([m["density_g_cm3"] for m in model.materials])[model.element_material]
     mesh = meshio.Mesh(
@@ -277,9 +273,6 @@ def write_febio(model: FEModel, path, time_steps=10, step_size=0.1, boundary=Non
     Boundary, LoadData sections of a load case, if any) and Output (``output`` lines, or
     a plot file of displacement and stress). Written as text (a few hundred thousand
     elements), checked by parsing in the tests."""
-    from vertebraflow.fe.abaqus_text import rows_text
-    from vertebraflow.io import atomic_output
-
     out = ['<?xml version="1.0" encoding="ISO-8859-1"?>',
            '<febio_spec version="4.0">',
            f"  <!-- vertebraflow; {UNITS} -->"]
@@ -339,8 +332,6 @@ MATERIAL_COLUMNS = ["material", "number", "modulus_mpa", "density_g_cm3", "poiss
 
 def write_materials_tsv(model: FEModel, path):
     """One row per material (its number is the Gmsh elementary entity and FEBio id)."""
-    from vertebraflow.io import write_rows_tsv
-
     rows = [{"material": m["name"], "number": j, **{k: m.get(k) for k in MATERIAL_COLUMNS[2:]}}
             for j, m in enumerate(model.materials, start=1)]
     write_rows_tsv(rows, MATERIAL_COLUMNS, path)

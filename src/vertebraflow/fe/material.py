@@ -38,6 +38,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from vtkmodules.util.numpy_support import vtk_to_numpy
+
+from vertebraflow.geometry.image import physical_to_index
+from vertebraflow.io import read_vtu, write_vtu
 
 
 class MaterialError(ValueError):
@@ -76,24 +80,23 @@ class MaterialLaw:
                 raise MaterialError(f"material.{key} = {value!r}: expected {expected}")
 
     @classmethod
-    def from_config(cls, cfg: dict | None) -> "MaterialLaw":
-        """From the ``material`` config section (schema keys; missing keys take the defaults)."""
-        cfg = dict(cfg or {})
-        cal, law, cort = cfg.get("calibration", {}), cfg.get("law", {}), cfg.get("cortical", {})
-        d = cls()
+    def from_config(cls, cfg: dict) -> "MaterialLaw":
+        """From the ``material`` config section with every key present: the config schema
+        (``workflow/schemas/config.schema.yaml``) fills the defaults, the one place they are written."""
+        cal, law, cort = cfg["calibration"], cfg["law"], cfg["cortical"]
         return cls(
-            slope_g_cm3_per_hu=float(cal.get("slope_g_cm3_per_hu", d.slope_g_cm3_per_hu)),
-            intercept_g_cm3=float(cal.get("intercept_g_cm3", d.intercept_g_cm3)),
-            ash_fraction=float(cfg.get("ash_to_apparent", d.ash_fraction)),
-            coefficient_mpa=float(law.get("coefficient_mpa", d.coefficient_mpa)),
-            exponent=float(law.get("exponent", d.exponent)),
-            cortical_threshold_g_cm3=cort.get("threshold_g_cm3", d.cortical_threshold_g_cm3),
-            cortical_coefficient_mpa=float(cort.get("coefficient_mpa", d.cortical_coefficient_mpa)),
-            cortical_exponent=float(cort.get("exponent", d.cortical_exponent)),
-            max_modulus_mpa=cfg.get("max_modulus_mpa", d.max_modulus_mpa),
-            min_density_g_cm3=float(cfg.get("min_density_g_cm3", d.min_density_g_cm3)),
-            poisson_ratio=float(cfg.get("poisson_ratio", d.poisson_ratio)),
-            average=str(cfg.get("average", d.average)),
+            slope_g_cm3_per_hu=float(cal["slope_g_cm3_per_hu"]),
+            intercept_g_cm3=float(cal["intercept_g_cm3"]),
+            ash_fraction=float(cfg["ash_to_apparent"]),
+            coefficient_mpa=float(law["coefficient_mpa"]),
+            exponent=float(law["exponent"]),
+            cortical_threshold_g_cm3=cort["threshold_g_cm3"],
+            cortical_coefficient_mpa=float(cort["coefficient_mpa"]),
+            cortical_exponent=float(cort["exponent"]),
+            max_modulus_mpa=cfg["max_modulus_mpa"],
+            min_density_g_cm3=float(cfg["min_density_g_cm3"]),
+            poisson_ratio=float(cfg["poisson_ratio"]),
+            average=str(cfg["average"]),
         )
 
     def density(self, hu):
@@ -154,7 +157,6 @@ def sample_hu(image, points):
     import SimpleITK as sitk
     from scipy import ndimage
 
-    from vertebraflow.geometry.image import physical_to_index
 
     arr = sitk.GetArrayFromImage(image).astype(np.float32)  # (k, j, i)
     idx = physical_to_index(image, np.asarray(points, dtype=np.float64).reshape(-1, 3))  # (N, 3): i, j, k
@@ -303,17 +305,13 @@ MATERIAL_ARRAYS = ("hu", "density_g_cm3", "modulus_mpa", "floored")
 
 def write_material_vtu(path, nodes, tets, material):
     """The tets with their per-element material as cell arrays (ParaView colours by them)."""
-    from vertebraflow.io import write_vtu
-
     write_vtu(path, nodes, tets, cell_data={k: np.asarray(material[k], dtype=np.float64) for k in MATERIAL_ARRAYS})
 
 
 def read_material_vtu(path):
     """``(nodes, tets, {array: (K,)})`` of a file written by :func:`write_material_vtu`."""
-    from vtkmodules.util.numpy_support import vtk_to_numpy
     from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
-    from vertebraflow.io import read_vtu
 
     nodes, tets = read_vtu(path)
     reader = vtkXMLUnstructuredGridReader()

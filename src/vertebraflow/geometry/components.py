@@ -7,14 +7,13 @@ only (6 / 4), for pieces that must not be glued by a corner.
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage as ndi
 
 _RANK = {"full": None, "face": 1}
 
 
 def label(x, connectivity="full"):
     """(labels, count, sizes) with ``sizes[0] = 0`` (the background)."""
-    from scipy import ndimage as ndi  # lazily: scipy.ndimage costs ~0.1 s of a job's start-up
-
     x = np.asarray(x)
     if connectivity not in _RANK:
         raise ValueError(f"connectivity {connectivity!r}: expected one of {list(_RANK)}")

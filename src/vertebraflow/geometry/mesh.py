@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
-from vtkmodules.vtkCommonCore import vtkPoints
+from vtkmodules.vtkCommonCore import vtkDoubleArray, vtkPoints
 from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
 
 
@@ -118,9 +118,6 @@ def self_intersections(vertices, faces) -> int:
 
 def enclosed(points, vertices, faces):
     """Which points lie inside a closed surface: VTK's ray-parity test (``vtkSelectEnclosedPoints``)."""
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkPolyData
     from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
 
     pts = vtkPoints()
@@ -199,7 +196,6 @@ def orient_outward(vertices, faces):
 def _distance_filter(points, target_pd):
     # vtkImplicitPolyDataDistance gives the exact closest-point distance to triangles,
     # vectorised over a whole point array in C++.
-    from vtkmodules.vtkCommonCore import vtkDoubleArray
     from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
 
     dist = vtkImplicitPolyDataDistance()

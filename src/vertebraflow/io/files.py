@@ -12,6 +12,9 @@ next job writing the same output (:mod:`vertebraflow.io.temporaries`).
 from __future__ import annotations
 
 import contextlib
+import csv
+import errno
+import io as _stdio
 import json
 import os
 import shutil
@@ -19,8 +22,15 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkPoints
+from vtkmodules.vtkCommonDataModel import VTK_TETRA, vtkCellArray, vtkUnstructuredGrid
 
+from vertebraflow.io.nifti import check_nifti, is_nifti
+from vertebraflow.io.ply import read_ply_checked
+from vertebraflow.io.promises import check_promise
 from vertebraflow.io.temporaries import clean_exit_on_sigterm, remove_stale_temporaries
+from vertebraflow.io.vtu import read_grid
 
 
 @contextlib.contextmanager
@@ -120,8 +130,6 @@ def write_image(image, path):
     The file is read back before it is renamed into place: ITK's NIfTI writer can
     leave a truncated file on a full disk without reporting an error.
     """
-    import errno
-
     import SimpleITK as sitk
 
     with atomic_output(path) as tmp:
@@ -140,8 +148,6 @@ def read_image(path):
     """Read an image with SimpleITK; a NIfTI file is first checked against its header
     (:func:`vertebraflow.io.nifti.check_nifti`): ITK reads a truncated one without an error."""
     import SimpleITK as sitk
-
-    from vertebraflow.io.nifti import check_nifti, is_nifti
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no such file")
@@ -183,8 +189,6 @@ def read_tsv(path, columns=(), **options):
     """A TSV table an earlier stage wrote, as a pandas DataFrame, checked first: its header
     has ``columns`` and every row as many cells as the header (a cut file ends mid-row).
     ``options`` go to :func:`pandas.read_csv`."""
-    import csv
-
     import pandas as pd
 
     with open(path, newline="") as fh:
@@ -206,9 +210,6 @@ def write_rows_tsv(rows, columns, path):
 
     The csv module instead of pandas: a per-subject job should not pay pandas' import.
     """
-    import csv
-    import io as _stdio
-
     def cell(v):
         if isinstance(v, (float, np.floating)):
             return "%.6g" % v
@@ -269,9 +270,6 @@ def read_ply(path):
     The file is checked against its header (:func:`vertebraflow.io.ply.read_ply_checked`)
     and against its stage's sidecar (:mod:`vertebraflow.io.promises`).
     """
-    from vertebraflow.io.ply import read_ply_checked
-    from vertebraflow.io.promises import check_promise
-
     vertices, faces = read_ply_checked(path)
     check_promise(path, vertices, faces)
     return vertices, faces
@@ -284,9 +282,6 @@ def write_vtu(path, nodes, tets, cell_data=None):
     meshio's base64 zlib-6 and smaller (docs/tuning.md), which matters when a cohort
     writes one per vertebra.
     """
-    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
-    from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import VTK_TETRA, vtkCellArray, vtkUnstructuredGrid
     from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
 
     nodes = np.ascontiguousarray(nodes, dtype=np.float64).reshape(-1, 3)
@@ -321,12 +316,6 @@ def read_vtu(path):
     The file is checked against what it declares (:func:`vertebraflow.io.vtu.read_grid`), its
     tets against its nodes, and against its stage's sidecar (:mod:`vertebraflow.io.promises`).
     """
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-    from vtkmodules.vtkCommonDataModel import VTK_TETRA
-
-    from vertebraflow.io.promises import check_promise
-    from vertebraflow.io.vtu import read_grid
-
     grid = read_grid(path)
     if grid.GetNumberOfPoints() == 0:
         raise ValueError(f"{path}: not a readable VTK unstructured grid (no points)")

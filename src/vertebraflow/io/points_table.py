@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from vertebraflow.anatomy import ALL_NAMES, PAPER_NAMES
-from vertebraflow.io.control_points import ControlPoints
+from vertebraflow.io.control_points import ControlPoints, read_points
 
 COLUMNS = ("subject", "level", "landmark", "x", "y", "z")
 OPTIONAL = ("coordinate_system",)
@@ -193,8 +193,6 @@ def _index(path, mtime_ns):
 
 def read_subject_points(source, subject, level):
     """A subject level's control points from its file, or from the cohort points table."""
-    from vertebraflow.io.control_points import read_points
-
     if is_points_table(source):
         return subject_points(source, subject, level)
     return read_points(source)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vertebraflow.geometry.mesh import edge_face_counts
+from vertebraflow.geometry.tets import tet_inversions
 from vertebraflow.io.ply import MeshFileError
 
 #: keys of a sidecar that describe the mesh beside it: surface (PLY) and tetrahedral (VTU)
@@ -59,8 +61,6 @@ def _counts(promised, got):
 
 
 def _surface(promised, faces):
-    from vertebraflow.geometry.mesh import edge_face_counts
-
     if not len(faces):
         return ["no faces"]
     _, counts = edge_face_counts(faces)
@@ -75,7 +75,5 @@ def _surface(promised, faces):
 
 
 def _inverted(nodes, tets):
-    from vertebraflow.geometry.tets import tet_inversions
-
     bad = tet_inversions(nodes, tets)
     return [f"{bad} inverted or flat tetrahedra, none promised"] if bad else []

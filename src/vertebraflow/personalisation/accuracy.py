@@ -29,14 +29,15 @@ deformed source's triangles are indexed afresh (~5 ms of CPU).
 from __future__ import annotations
 
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from vertebraflow.anatomy import CONTROL_POINTS
 from .fits import FITS
-from vertebraflow.geometry.mesh import random_surface_points
-
 from .surface_distance import TriangleSurface
+from vertebraflow.anatomy import ALL_NAMES, CONTROL_POINTS, level_order, sorted_levels
+from vertebraflow.geometry.mesh import random_surface_points
+from vertebraflow.personalisation.kriging import KrigingDeformation
 
 METHODS = ("rigid", "similarity", "affine", "kriging")
 POINT_SETS = ("six", "extended")
@@ -56,8 +57,6 @@ def pairs_of_levels(levels_by_scan, all_pairs=False):
     neighbours, both directions: L1->L2, L2->L1, ...), or every ordered pair of
     different levels of a scan with ``all_pairs``.
     """
-    from vertebraflow.anatomy import level_order, sorted_levels
-
     out = []
     for levels in levels_by_scan.values():
         order = sorted_levels(levels)
@@ -89,8 +88,6 @@ class Deformation:
     def __init__(self, method, src, dst, drift="constant", kernel="linear", nugget=0.0, prealign="rigid"):
         self.method = method
         if method == "kriging":
-            from vertebraflow.personalisation.kriging import KrigingDeformation
-
             self.apply = KrigingDeformation(src, dst, drift=drift, kernel=kernel, nugget=nugget,
                                             prealign=prealign, landmarks=None).apply
             self.scale = None
@@ -112,8 +109,6 @@ class Level:
     """One level prepared for the table: its surface indexed, points sampled on it."""
 
     def __init__(self, name, surface, points, samples=SAMPLES, seed=0):
-        from vertebraflow.anatomy import level_order
-
         self.vertices, self.faces = (np.asarray(a) for a in surface)
         self.name, self.points = name, points
         self.samples, _, _ = random_surface_points(self.vertices, self.faces, samples,
@@ -138,8 +133,6 @@ def summary(d):
 
 def noise(names, sigma, trial, pair_index, seed=0):
     """Gaussian noise (N, 3) on the target's points, the same for every method and point set."""
-    from vertebraflow.anatomy import ALL_NAMES
-
     order = sorted(set(ALL_NAMES) | set(names), key=lambda n: (n not in ALL_NAMES, n))
     rng = np.random.default_rng([seed, pair_index, int(round(sigma * 1000)), trial])
     table = dict(zip(order, rng.normal(0.0, sigma, size=(len(order), 3))))
@@ -183,8 +176,6 @@ def accuracy_table(levels, pairs, *, samples=SAMPLES, seed=0, threads=1, **kw):
     prepared = {lv: Level(lv, levels[lv][0], levels[lv][1], samples=samples, seed=seed) for lv in used}
     jobs = [(prepared[a], prepared[b], i) for i, (a, b) in enumerate(pairs)]
     if threads > 1 and len(jobs) > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
         with ProcessPoolExecutor(max_workers=int(threads)) as pool:
             parts = list(pool.map(_pair_job, [(s, t, i, seed, kw) for s, t, i in jobs]))
     else:

@@ -5,6 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vertebraflow.geometry.mesh import face_normals
+from vertebraflow.io import atomic_output
+
 
 def render_error_map(vertices, faces, distance_mm, path, title="", vmax_mm=None, dpi=110):
     """PNG of a surface coloured per face by ``distance_mm`` (per vertex, mm), with a colour bar.
@@ -17,9 +20,6 @@ def render_error_map(vertices, faces, distance_mm, path, title="", vmax_mm=None,
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from vertebraflow.geometry.mesh import face_normals
-    from vertebraflow.io import atomic_output
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)

@@ -40,7 +40,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.anatomy import CONTROL_POINTS
+from vertebraflow.anatomy import CONTROL_POINTS, canonical_level, sorted_levels
+from vertebraflow.geometry.mesh import vertex_normals
 
 #: End plate vertices: within this distance (mm) of the plate centre across the superior axis.
 ENDPLATE_RADIUS_MM = 12.0
@@ -104,8 +105,6 @@ def endplate_planes(points, surface=None):
     ``surface``: (vertices, faces) of the (personalised) vertebra; without it the rim
     points (``endplate_{plate}_{anterior,posterior,left,right}``) are used.
     """
-    from vertebraflow.geometry.mesh import vertex_normals
-
     origin, R = vertebra_axes(points)
     e_s = R[:, 2]
     out = {}
@@ -199,8 +198,6 @@ def spine_indices(points_by_level, surfaces_by_level=None) -> dict:
     ``points_by_level``: ``{level: {name: (3,)}}``; ``surfaces_by_level``: ``{level:
     (vertices, faces)}`` of the personalised vertebrae (else the rim points are used).
     """
-    from vertebraflow.anatomy import canonical_level, sorted_levels
-
     if not points_by_level:
         raise ValueError("no levels given")
     levels = sorted_levels(points_by_level)

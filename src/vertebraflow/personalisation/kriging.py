@@ -36,9 +36,11 @@ from them alone) is ill-conditioned, else the final points' file.
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import RBFInterpolator
 
 from vertebraflow.anatomy import CONTROL_POINTS, ControlPointError  # noqa: F401  (re-exported)
 from vertebraflow.io.control_points import ControlPoints  # noqa: F401  (re-exported)
+from vertebraflow.personalisation.fits import fit_rigid, fit_similarity
 from vertebraflow.personalisation.point_checks import MAX_COORDINATE_MM  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.point_checks import PointSet as _PointSet
 from vertebraflow.personalisation.point_checks import check_flat as _check_flat
@@ -170,8 +172,6 @@ class KrigingDeformation:
 
     def __init__(self, initial, final, drift="linear", kernel="linear", nugget=0.0, *,
                  landmarks=CONTROL_POINTS, tol=1e-6, prealign="none"):
-        from scipy.interpolate import RBFInterpolator
-
         self.degree = _drift_degree(drift)
         self.drift = _DRIFT_NAMES[self.degree]
         self.kernel = _kernel_name(kernel)
@@ -199,8 +199,6 @@ class KrigingDeformation:
         self.prealign = prealign
         self.pre_A, self.pre_t = np.eye(3), np.zeros(3)
         if prealign != "none":
-            from vertebraflow.personalisation.fits import fit_rigid, fit_similarity
-
             try:
                 self.pre_A, self.pre_t = (fit_rigid if prealign == "rigid" else fit_similarity)(
                     self.initial, self.final)

@@ -5,6 +5,7 @@ accuracy benchmark and the tests."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vertebraflow.radiography.dicom_dx import BEAM
 from vertebraflow.radiography.geometry import EosView, ProjectiveView, cone_beam_matrix
@@ -26,8 +27,6 @@ def view_geometry(position, isocenter_mm, shape=SHAPE, pixel_mm=PIXEL_MM, source
 
 def rotated(geometry, degrees, axis=(0, 0, 1)):
     """The geometry with its beam rotated by ``degrees`` about ``axis`` through the isocentre."""
-    from scipy.spatial.transform import Rotation
-
     rot = Rotation.from_rotvec(np.radians(degrees) * np.asarray(axis, float))
     return geometry | {"direction": rot.apply(geometry["direction"]).tolist(), "up": rot.apply(geometry["up"]).tolist()}
 

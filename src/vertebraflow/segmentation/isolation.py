@@ -19,11 +19,12 @@ All arrays are patient-aligned (z, y, x) on the working grid.
 from __future__ import annotations
 
 import numpy as np
-
-from vertebraflow.geometry import components
+from scipy import ndimage as ndi
 
 from . import morphology as morph
 from .errors import SegmentationError
+from .separation import separate_neighbours
+from vertebraflow.geometry import components
 
 #: Components smaller than this (mm^3) are noise or small calcifications.
 MIN_OBJECT_MM3 = 30.0
@@ -62,8 +63,6 @@ def isolate_with_label(hu, target, domain, spacing, cut_hu, core_mm, where, edge
     ``keep_canal_open`` (a shape prior, whose domain is wider than a label's): axial holes
     lying mostly outside ``target`` are the canal and are not filled (:func:`canal_holes`).
     """
-    from scipy import ndimage as ndi
-
     if not target.any():
         raise SegmentationError(f"the label is absent from region {where}")
     d = morph.depth(target, spacing)
@@ -85,8 +84,6 @@ def canal_holes(m, target, outside_fraction=0.5):
     Why: where the expected shape's arch is open in a slice and the scan's is closed,
     filling the slice would lay a membrane across the canal (surface genus 0).
     """
-    from scipy import ndimage as ndi
-
     out = np.zeros(m.shape, dtype=bool)
     for k in range(m.shape[0]):
         if not m[k].any():
@@ -134,8 +131,6 @@ def local_edge_cut(hu, cut_hu, domain, spacing, fraction=LOCAL_EDGE_FRACTION):
     The soft-tissue level is the median of the domain's voxels at or below the cut; the
     bone level is the brightest voxel within :data:`LOCAL_MAX_RADIUS_MM`.
     """
-    from scipy import ndimage as ndi
-
     soft_voxels = hu[domain & (hu <= cut_hu) & (hu > -200.0)]
     soft = float(np.median(soft_voxels)) if soft_voxels.size else float(cut_hu)
     r = [int(round(LOCAL_MAX_RADIUS_MM / s)) for s in spacing]
@@ -147,8 +142,6 @@ def local_edge_cut(hu, cut_hu, domain, spacing, fraction=LOCAL_EDGE_FRACTION):
 
 def isolate_in_box(hu, bone, spacing, seed_index, fill_min_hu, where):
     """Box mode: separate the seed's vertebra from its neighbours, then cut ribs."""
-    from .separation import separate_neighbours
-
     min_voxels = MIN_OBJECT_MM3 / float(np.prod(spacing))
     bone = components.remove_small(bone, min_voxels)
     if not bone.any():
@@ -194,8 +187,6 @@ def _cut_at_thin_contacts(solid, spacing, seed_index, min_voxels, cut_mm=RIB_CUT
     (Voronoi), and the kept core regrows no further than ``cut_mm + regrow_mm``, so a thin
     rib neck with no core of its own is cut there.
     """
-    from scipy import ndimage as ndi
-
     if not solid.any():
         return solid
     core = components.remove_small(morph.erode(solid, cut_mm, spacing), min_voxels)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import SimpleITK as sitk
+from scipy import ndimage as ndi
 
 from vertebraflow.geometry import components
 
@@ -70,8 +71,6 @@ def fill_planes(x, axes=(0, 1, 2), hu=None, min_hu=None):
     the spinal canal (CSF ~0-30 HU) is a hole in every axial slice where the arch is
     closed, and a calcified aortic wall can ring the lumen (blood ~40 HU).
     """
-    from scipy import ndimage as ndi
-
     out = x.copy()
     gate = hu is not None and min_hu is not None
     for axis in axes:
@@ -94,8 +93,6 @@ def fill_planes(x, axes=(0, 1, 2), hu=None, min_hu=None):
 
 def solidify(x, closing_mm, spacing, hu=None, min_hu=None):
     """Closing (adding only voxels >= ``min_hu``), 3D hole filling, then 2D filling in three planes."""
-    from scipy import ndimage as ndi
-
     closed = close(x, closing_mm, spacing)
     if hu is not None and min_hu is not None:
         closed = x | (closed & (hu >= min_hu))
@@ -109,8 +106,6 @@ def smooth_one_voxel(x, within=None):
     Removes one-voxel spicules and pits: noise a surface cannot follow and no anatomy
     has at this grid size.
     """
-    from scipy import ndimage as ndi
-
     cross = ndi.generate_binary_structure(3, 1)
     m = ndi.binary_opening(x, structure=cross)
     m = ndi.binary_closing(np.pad(m, 1), structure=cross)[1:-1, 1:-1, 1:-1]
@@ -123,8 +118,6 @@ def one_solid(x, within=None):
     A vertebra model is one closed surface: pieces touching only at an edge or corner
     or a sealed pocket below the HU gate would give a surface of several components.
     """
-    from scipy import ndimage as ndi
-
     x = components.largest(x, connectivity="face")
     x = ndi.binary_fill_holes(x)
     return x if within is None else x & within

@@ -14,10 +14,10 @@ import numpy as np
 import pandas as pd
 import SimpleITK as sitk
 
-from vertebraflow.anatomy import canonical_level, level_order
-
 from .errors import SegmentationError
 from .prior import ShapePrior
+from vertebraflow.anatomy import canonical_level, level_order
+from vertebraflow.io.dicom import read_series
 
 #: A row and the reference are the same scan when their grids agree to this (mm, and direction cosines).
 SAME_GRID_TOLERANCE = 1e-3
@@ -94,8 +94,6 @@ def read_reference_ct(path):
     """The reference CT: a DICOM folder (read as ingest does) or a volume file SimpleITK reads (NIfTI, NRRD)."""
     path = Path(path)
     if path.is_dir():
-        from vertebraflow.io.dicom import read_series
-
         return read_series(path)[0]
     if not path.is_file():
         raise SegmentationError(f"shape prior: reference CT {path} not found (a DICOM folder or a volume file)")

@@ -26,10 +26,10 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-
-from vertebraflow.geometry import components
+from scipy import ndimage as ndi
 
 from . import morphology as morph
+from vertebraflow.geometry import components
 
 #: Gaussian sigma (mm) of the HU image the profiles and the random walker read.
 SMOOTH_SIGMA_MM = 1.0
@@ -49,8 +49,6 @@ WALKER_BETA = 1000.0
 
 
 def smoothed(hu, spacing):
-    from scipy import ndimage as ndi
-
     return ndi.gaussian_filter(np.asarray(hu, dtype=np.float32), SMOOTH_SIGMA_MM / np.asarray(spacing))
 
 

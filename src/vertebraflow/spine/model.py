@@ -14,8 +14,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from vtkmodules.util.numpy_support import numpy_to_vtk
+from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet, vtkMultiBlockDataSet
+from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataReader, vtkXMLMultiBlockDataWriter
 
 from vertebraflow.anatomy import canonical_level, level_order, sorted_levels
+from vertebraflow.geometry.mesh import from_polydata, to_polydata
+from vertebraflow.io.files import clean_exit_on_sigterm, remove_stale_temporaries, replace_directory
 
 
 # ------------------------------------------------------------------ one mesh, one multiblock
@@ -63,11 +68,6 @@ def stack(meshes_by_level):
 
 
 def _multiblock(meshes_by_level):
-    from vtkmodules.util.numpy_support import numpy_to_vtk
-    from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet, vtkMultiBlockDataSet
-
-    from vertebraflow.geometry.mesh import to_polydata
-
     items = _meshes(meshes_by_level)
     mb = vtkMultiBlockDataSet()
     mb.SetNumberOfBlocks(len(items))
@@ -83,11 +83,6 @@ def _multiblock(meshes_by_level):
 
 def read_multiblock(path_vtm) -> dict:
     """``{block name: (vertices, faces)}`` of a .vtm written by :func:`write_multiblock`."""
-    from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet
-    from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataReader
-
-    from vertebraflow.geometry.mesh import from_polydata
-
     path_vtm = Path(path_vtm)
     if not path_vtm.is_file():
         raise FileNotFoundError(path_vtm)
@@ -121,10 +116,6 @@ def write_multiblock(path_vtm, meshes_by_level):
     the indices) Snakemake removes both, not only the .vtm (a failed subject used to
     leave ``spine/spine_0.vtp`` behind).
     """
-    from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataWriter
-
-    from vertebraflow.io.files import clean_exit_on_sigterm, remove_stale_temporaries, replace_directory
-
     path_vtm = Path(path_vtm)
     if path_vtm.suffix != ".vtm":
         raise ValueError(f"{path_vtm}: expected a .vtm file name")

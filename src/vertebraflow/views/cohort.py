@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import re
 
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
 from vertebraflow import io
+from vertebraflow.anatomy import sorted_levels
 
 #: warning kinds counted in the figure (the texts of guards.warnings_for)
 KINDS = {"principal stretch": r"principal stretch", "volume ratio": r"volume ratio",
@@ -17,12 +22,6 @@ FLAGGED_COLUMNS = ["subject", "status", "levels", "problem"]
 
 def cohort_figure(indices, deformation, png):
     """Histograms of Cobb angle and lordosis, axial rotation per level, warning counts (``png``)."""
-    import pandas as pd
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from vertebraflow.anatomy import sorted_levels
-
     ind = pd.read_csv(indices, sep="\t")
     rows = pd.read_csv(deformation, sep="\t", keep_default_na=False)
     fig = Figure(figsize=(11, 7.5))
@@ -55,8 +54,6 @@ def cohort_figure(indices, deformation, png):
 
 def flagged_table(status, indices, out):
     """The subjects that failed (with the reason) or carry a warning (with the warnings)."""
-    import pandas as pd
-
     st = pd.read_csv(status, sep="\t", keep_default_na=False, dtype={"subject": str})
     ind = pd.read_csv(indices, sep="\t", keep_default_na=False, dtype={"subject": str})
     failed = st[st["status"] == "failed"].assign(problem=lambda t: t["reason"])

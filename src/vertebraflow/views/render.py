@@ -20,6 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from vertebraflow.anatomy import sorted_levels
+from vertebraflow.geometry.mesh import from_polydata, to_polydata
+from vertebraflow.io import atomic_output
+
 #: Slicer's 3D view background (top, bottom) and its default model colour.
 BACKGROUND = ((0.7568627, 0.7647059, 0.9098039), (0.4549020, 0.4705882, 0.7450980))
 BONE = (0.945, 0.839, 0.569)
@@ -60,8 +64,6 @@ def _window(width, height):
 def _polydata(vertices, faces):
     from vtkmodules.vtkFiltersCore import vtkPolyDataNormals
 
-    from vertebraflow.geometry.mesh import to_polydata
-
     normals = vtkPolyDataNormals()
     normals.SetInputData(to_polydata(vertices, faces))
     normals.SplittingOff()  # smooth shading across the whole surface, as Slicer's models
@@ -93,8 +95,6 @@ def _surface_actor(pd, colour, edges=False):
 
 def _points_actor(points, radius, colour=(0.85, 0.1, 0.1)):
     from vtkmodules.vtkFiltersSources import vtkSphereSource
-
-    from vertebraflow.geometry.mesh import from_polydata
 
     sphere = vtkSphereSource()
     sphere.SetRadius(radius)
@@ -183,8 +183,6 @@ def _write_png(win, path):
     from vtkmodules.vtkIOImage import vtkPNGWriter
     from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
 
-    from vertebraflow.io import atomic_output
-
     win.Render()
     grab = vtkWindowToImageFilter()
     grab.SetInput(win)
@@ -253,8 +251,6 @@ def render_spine(meshes_by_level, path, title, landmarks_by_level=None, height=1
     scale, each vertebra in its own colour with its level written beside it, and the
     control points as red spheres; ``discs`` (``{name: (vertices, faces)}``, optional)
     drawn in :data:`DISC_COLOUR`, unlabelled."""
-    from vertebraflow.anatomy import sorted_levels
-
     try:
         levels = sorted_levels(meshes_by_level)
     except ValueError:

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from vtkmodules.util.numpy_support import numpy_to_vtk
+from vtkmodules.vtkCommonCore import vtkLookupTable
 
 from vertebraflow.views.render import VIEWS, _add_view, _extent, _polydata, _title_band, _window, _write_png
 
 
 def _lookup(lo, hi):
-    from vtkmodules.vtkCommonCore import vtkLookupTable
-
     lut = vtkLookupTable()
     lut.SetTableRange(lo, hi)
     lut.SetHueRange(0.0, 0.667)  # red (most compressive) -> blue
@@ -19,7 +19,6 @@ def _lookup(lo, hi):
 
 
 def _coloured_actor(vertices, faces, values, lut):
-    from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper
 
     pd = _polydata(vertices, faces)

@@ -19,7 +19,10 @@ import json
 import re
 from pathlib import Path
 
+import fast_simplification
 import numpy as np
+
+from vertebraflow.io import atomic_output
 
 ASSETS = Path(__file__).with_name("viewer_assets")
 BUNDLE = ASSETS / "three.bundle.min.js"
@@ -33,8 +36,6 @@ def simplify(vertices, faces, max_faces):
     f = np.asarray(faces, dtype=np.int64)
     if max_faces is None or len(f) <= max_faces:
         return v, f
-    import fast_simplification
-
     dv, df = fast_simplification.simplify(v.astype(np.float32), f.astype(np.int32),
                                           target_reduction=1.0 - float(max_faces) / len(f))
     return np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64)
@@ -70,8 +71,6 @@ def page(title, meshes, points=(), subtitle="", max_faces=30000):
 
 def write_viewer(path, title, meshes, points=(), subtitle="", max_faces=30000):
     """Write :func:`page` atomically; returns the path."""
-    from vertebraflow.io import atomic_output
-
     text = page(title, meshes, points, subtitle=subtitle, max_faces=max_faces)
     with atomic_output(path) as tmp:
         Path(tmp).write_text(text, encoding="utf-8")
