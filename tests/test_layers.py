@@ -28,8 +28,9 @@ LAYERS = (
 #: machine while shared (wall times were too noisy).  Lazy only where a module is loaded by jobs that
 #: never call the function needing the library: the I/O and geometry core every job loads
 #: (``io.files``, ``io.vtu``, ``io.points_table``, ``geometry.mesh``), ``fe.material`` (HU sampling only
-#: in ``fe_standard``), ``segmentation.separation`` / ``quality`` / ``metrics`` (loaded by the package's
-#: ``__init__`` for every user of ``segmentation``) and the pictures (``views.render``, ``views.strain``,
+#: in ``fe_standard``), ``fe.export`` / ``fe.abaqus_text`` (``spine.discs`` loads them for ``FEPart``),
+#: ``segmentation.separation`` / ``quality`` / ``metrics`` (loaded by the package's ``__init__`` for
+#: every user of ``segmentation``) and the pictures (``views.render``, ``views.strain``,
 #: ``personalisation.error_map``).
 LAZY = {
     "SimpleITK": 162,

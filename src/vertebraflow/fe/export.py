@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-import meshio
 import numpy as np
 
 from vertebraflow.fe.abaqus_text import mesh_text, rows_text
@@ -245,6 +244,8 @@ def write_gmsh(model: FEModel, path):
     section that ties elements to physical groups, and its ASCII element data is
     unreadable with NumPy 2 (checked with meshio 5.3.5).
     """
+    import meshio  # lazily: ~0.27 s, and spine.discs loads this module for FEPart alone
+
     e = np.array([m["modulus_mpa"] for m in model.materials])[model.element_material]
     rho = np.array([m["density_g_cm3"] for m in model.materials])[model.element_material]
     mesh = meshio.Mesh(
