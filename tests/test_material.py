@@ -88,7 +88,8 @@ def test_floor_cap_and_cortical_law():
     np.testing.assert_allclose(cortical.modulus([0.5, 1.5]), [4730 * 0.5 ** 1.56, 10000 * 1.5 ** 2])
     with pytest.raises(mat.MaterialError, match="ash_to_apparent = 0"):
         mat.MaterialLaw(ash_fraction=0.0)
-    from_cfg = mat.MaterialLaw.from_config(schema_material({"law": {"coefficient_mpa": 2000}, "calibration": {"intercept_g_cm3": 0.1}}))
+    from_cfg = mat.MaterialLaw.from_config(
+        schema_material({"law": {"coefficient_mpa": 2000}, "calibration": {"intercept_g_cm3": 0.1}}))
     assert (from_cfg.coefficient_mpa, from_cfg.exponent, from_cfg.intercept_g_cm3) == (2000.0, 1.56, 0.1)
 
 

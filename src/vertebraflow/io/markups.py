@@ -84,10 +84,12 @@ def read_markups(path):
                 raise ControlPointFileError(f"label repeated (first at {locations[name]})", path, where, name)
             status = cp.get("positionStatus", "defined")
             if status != "defined":
-                raise ControlPointFileError(f"point not placed (positionStatus {short_repr(status)})", path, where, name)
+                raise ControlPointFileError(f"point not placed (positionStatus {short_repr(status)})",
+                                            path, where, name)
             pos = cp.get("position")
             if not isinstance(pos, list) or len(pos) != 3:
-                raise ControlPointFileError(f"'position' {short_repr(pos)} is not a list of 3 numbers", path, where, name)
+                raise ControlPointFileError(f"'position' {short_repr(pos)} is not a list of 3 numbers",
+                                            path, where, name)
             xyz = [_json_number(v, path, f"{where}.position[{k}]", name) for k, v in enumerate(pos)]
             points[name] = np.array(xyz, dtype=np.float64) * flip * scale
             locations[name] = where
