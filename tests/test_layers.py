@@ -21,38 +21,35 @@ LAYERS = (
     ("personalisation",), ("radiography",), ("fe",), ("spine",), ("views",), ("stages",),
 )
 
-#: Third-party modules a function may import (lazily), with what each adds to a job's start-up: the
-#: CPU time (user + sys, best of 5) of ``python -c "import numpy, vtkmodules.vtkCommonCore,
-#: vtkmodules.vtkCommonDataModel, vtkmodules.util.numpy_support; import X"`` minus the same without
-#: ``import X`` (what every job loads anyway, through ``geometry.mesh``), on the 2-core development
-#: machine while shared (wall times were too noisy).  Lazy only where a module is loaded by jobs that
-#: never call the function needing the library: the I/O and geometry core every job loads
-#: (``io.files``, ``io.vtu``, ``io.points_table``, ``geometry.mesh``), ``fe.material`` (HU sampling only
-#: in ``fe_standard``), ``fe.export`` / ``fe.abaqus_text`` (``spine.discs`` loads them for ``FEPart``),
-#: ``segmentation.separation`` / ``quality`` / ``metrics`` (loaded by the package's ``__init__`` for
-#: every user of ``segmentation``) and the pictures (``views.render``, ``views.strain``,
-#: ``personalisation.error_map``).
+#: Third-party modules a function may import (lazily), with what each adds to a job's start-up in ms:
+#: the cumulative ``python -X importtime`` of ``import X`` (best of 5) after ``import numpy,
+#: vtkmodules.vtkCommonCore, vtkmodules.vtkCommonDataModel, vtkmodules.util.numpy_support`` (what every
+#: job loads anyway, through ``geometry.mesh``), on the 2-core development machine.  Listed: 50 ms or
+#: more.  Not listed, so imported at the top: vtkIOXML 9, vtkFiltersCore 16, vtkFiltersModeling 40,
+#: vtkFiltersSources 11, vtkIOImage 17, skimage.segmentation / skimage.measure 2 (lazy loaders),
+#: fast_simplification 2, tetgen 30, pytetwild 32, triangle 2, concurrent.futures 7.
+#: A listed library stays lazy only where its module is loaded by jobs that never call the function
+#: needing it: ``io.files``, ``io.points_table`` (every job), ``fe.material`` (HU sampling, only
+#: ``fe_standard``), ``fe.export`` / ``fe.abaqus_text`` (``spine.discs`` loads them for ``FEPart``),
+#: ``segmentation.separation`` / ``quality`` / ``metrics`` (the package's ``__init__`` loads them for
+#: every user of ``segmentation``), the pictures (``views.render``, ``views.strain``,
+#: ``personalisation.error_map``), ``geometry.mesh`` (pymeshlab, for one check).
 LAZY = {
-    "SimpleITK": 162,
-    "pandas": 473,
-    "meshio": 271,
-    "pymeshlab": 260,
-    "matplotlib": 740,                           # matplotlib.figure; backend_agg 523
-    "mpl_toolkits": 764,                         # mpl_toolkits.mplot3d
-    "scipy.ndimage": 686,
-    "scipy.signal": 1633,
-    "scipy.special": 390,
-    "skimage.morphology": 937,
-    "skimage.segmentation": 146,
-    "vtkmodules.vtkIOXML": 121,
-    "vtkmodules.vtkIOImage": 110,
-    "vtkmodules.vtkFiltersCore": 112,
-    "vtkmodules.vtkFiltersModeling": 143,
-    "vtkmodules.vtkFiltersSources": 122,
-    "vtkmodules.vtkRenderingCore": 189,
-    "vtkmodules.vtkRenderingOpenGL2": 260,
-    "vtkmodules.vtkRenderingFreeType": 82,       # only ever imported with vtkRenderingCore
-    "vtkmodules.vtkRenderingAnnotation": 86,     # only ever imported with vtkRenderingCore
+    "SimpleITK": 94,
+    "pandas": 350,
+    "meshio": 112,
+    "pymeshlab": 110,
+    "matplotlib": 607,                           # matplotlib.figure; backend_agg 356
+    "mpl_toolkits": 568,                         # mpl_toolkits.mplot3d
+    "scipy.ndimage": 339,
+    "scipy.signal": 1502,
+    "scipy.special": 352,
+    "scipy.sparse": 475,                         # scipy.sparse.csgraph
+    "skimage.morphology": 409,
+    "vtkmodules.vtkRenderingCore": 96,           # with OpenGL2, FreeType and Annotation, always together
+    "vtkmodules.vtkRenderingOpenGL2": 83,
+    "vtkmodules.vtkRenderingFreeType": 35,       # only ever imported with vtkRenderingCore
+    "vtkmodules.vtkRenderingAnnotation": 41,     # only ever imported with vtkRenderingCore
 }
 
 #: Modules whose function-level imports other work in progress moves to the top.

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from vtkmodules.util.numpy_support import vtk_to_numpy
+from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
 from vertebraflow.geometry.image import physical_to_index
 from vertebraflow.io import read_vtu, write_vtu
@@ -156,7 +157,6 @@ def sample_hu(image, points):
     """
     import SimpleITK as sitk
     from scipy import ndimage
-
 
     arr = sitk.GetArrayFromImage(image).astype(np.float32)  # (k, j, i)
     idx = physical_to_index(image, np.asarray(points, dtype=np.float64).reshape(-1, 3))  # (N, 3): i, j, k
@@ -310,9 +310,6 @@ def write_material_vtu(path, nodes, tets, material):
 
 def read_material_vtu(path):
     """``(nodes, tets, {array: (K,)})`` of a file written by :func:`write_material_vtu`."""
-    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
-
-
     nodes, tets = read_vtu(path)
     reader = vtkXMLUnstructuredGridReader()
     reader.SetFileName(str(path))

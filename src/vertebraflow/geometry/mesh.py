@@ -10,6 +10,8 @@ import numpy as np
 from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
 from vtkmodules.vtkCommonCore import vtkDoubleArray, vtkPoints
 from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
+from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
 
 
 def to_polydata(vertices, faces) -> vtkPolyData:
@@ -118,8 +120,6 @@ def self_intersections(vertices, faces) -> int:
 
 def enclosed(points, vertices, faces):
     """Which points lie inside a closed surface: VTK's ray-parity test (``vtkSelectEnclosedPoints``)."""
-    from vtkmodules.vtkFiltersModeling import vtkSelectEnclosedPoints
-
     pts = vtkPoints()
     pts.SetData(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True))
     pd = vtkPolyData()
@@ -196,8 +196,6 @@ def orient_outward(vertices, faces):
 def _distance_filter(points, target_pd):
     # vtkImplicitPolyDataDistance gives the exact closest-point distance to triangles,
     # vectorised over a whole point array in C++.
-    from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
-
     dist = vtkImplicitPolyDataDistance()
     dist.SetInput(target_pd)
     inp = numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float64), deep=True)

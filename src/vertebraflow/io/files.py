@@ -25,6 +25,7 @@ import numpy as np
 from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
 from vtkmodules.vtkCommonCore import vtkPoints
 from vtkmodules.vtkCommonDataModel import VTK_TETRA, vtkCellArray, vtkUnstructuredGrid
+from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
 
 from vertebraflow.io.nifti import check_nifti, is_nifti
 from vertebraflow.io.ply import read_ply_checked
@@ -282,8 +283,6 @@ def write_vtu(path, nodes, tets, cell_data=None):
     meshio's base64 zlib-6 and smaller (docs/tuning.md), which matters when a cohort
     writes one per vertebra.
     """
-    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
-
     nodes = np.ascontiguousarray(nodes, dtype=np.float64).reshape(-1, 3)
     tets = np.ascontiguousarray(tets, dtype=np.int64).reshape(-1, 4)
     grid = vtkUnstructuredGrid()

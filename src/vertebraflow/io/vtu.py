@@ -12,6 +12,7 @@ from pathlib import Path
 
 from vtkmodules.util.misc import calldata_type
 from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand
+from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
 from vertebraflow.io.ply import MeshFileError
 
@@ -96,8 +97,6 @@ def _declared(path):
 def read_grid(path):
     """The ``vtkUnstructuredGrid`` of a ``.vtu``, refused (naming the file) when VTK reports an error
     or the grid or any of its arrays does not have the points and cells the file declares."""
-    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")

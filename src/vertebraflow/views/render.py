@@ -19,6 +19,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from vtkmodules.vtkFiltersCore import vtkPolyDataNormals
+from vtkmodules.vtkFiltersSources import vtkSphereSource
+from vtkmodules.vtkIOImage import vtkPNGWriter
 
 from vertebraflow.anatomy import sorted_levels
 from vertebraflow.geometry.mesh import from_polydata, to_polydata
@@ -62,8 +65,6 @@ def _window(width, height):
 
 
 def _polydata(vertices, faces):
-    from vtkmodules.vtkFiltersCore import vtkPolyDataNormals
-
     normals = vtkPolyDataNormals()
     normals.SetInputData(to_polydata(vertices, faces))
     normals.SplittingOff()  # smooth shading across the whole surface, as Slicer's models
@@ -94,8 +95,6 @@ def _surface_actor(pd, colour, edges=False):
 
 
 def _points_actor(points, radius, colour=(0.85, 0.1, 0.1)):
-    from vtkmodules.vtkFiltersSources import vtkSphereSource
-
     sphere = vtkSphereSource()
     sphere.SetRadius(radius)
     sphere.SetThetaResolution(16)
@@ -180,7 +179,6 @@ def _add_view(win, viewport, items, view, extent, margin_px=(0, 0, 0, 0), label=
 
 
 def _write_png(win, path):
-    from vtkmodules.vtkIOImage import vtkPNGWriter
     from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
 
     win.Render()
