@@ -44,7 +44,8 @@ from bench_virtual_test import level_model  # noqa: E402
 from vertebraflow import io  # noqa: E402
 from vertebraflow.fe import calculix, compression, export as fe, regions  # noqa: E402
 from vertebraflow.fe.material import MaterialLaw, map_material  # noqa: E402
-from vertebraflow.geometry.mesh import compact, is_closed_manifold, orient_outward  # noqa: E402
+from vertebraflow.geometry.mesh import is_closed_manifold, orient_outward  # noqa: E402
+from vertebraflow.geometry.topology import compact  # noqa: E402
 from vertebraflow.geometry.tets import orient_tets, tet_volumes  # noqa: E402
 from vertebraflow.io.control_points import read_points  # noqa: E402
 from vertebraflow.meshing.tetmesh import tetrahedralize  # noqa: E402

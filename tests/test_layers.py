@@ -25,16 +25,21 @@ LAYERS = (
 #: the cumulative ``python -X importtime`` of ``import X`` (best of 5) after ``import numpy,
 #: vtkmodules.vtkCommonCore, vtkmodules.vtkCommonDataModel, vtkmodules.util.numpy_support`` (what every
 #: job loads anyway, through ``geometry.mesh``), on the 2-core development machine.  Listed: 50 ms or
-#: more.  Not listed, so imported at the top: vtkIOXML 9, vtkFiltersCore 16, vtkFiltersModeling 40,
-#: vtkFiltersSources 11, vtkIOImage 17, skimage.segmentation / skimage.measure 2 (lazy loaders),
-#: fast_simplification 2, tetgen 30, pytetwild 32, triangle 2, concurrent.futures 7.
+#: more.  Not listed, so imported at the top: once VTK's core is loaded vtkIOXML 9, vtkFiltersCore 16,
+#: vtkFiltersModeling 40, vtkFiltersSources 11, vtkIOImage 17; skimage.measure 2 (a lazy loader),
+#: fast_simplification 19, tetgen 30, pytetwild 32, triangle 2, concurrent.futures' ProcessPoolExecutor 51.
 #: A listed library stays lazy only where its module is loaded by jobs that never call the function
-#: needing it: ``io.files``, ``io.points_table`` (every job), ``fe.material`` (HU sampling, only
+#: needing it: ``io.files``, ``io.vtu``, ``io.points_table`` (every job, the Snakefile and the radiograph
+#: jobs, which load no VTK otherwise), ``fe.material`` (HU sampling, only
 #: ``fe_standard``), ``fe.export`` / ``fe.abaqus_text`` (``spine.discs`` loads them for ``FEPart``),
 #: ``segmentation.separation`` / ``quality`` / ``metrics`` (the package's ``__init__`` loads them for
 #: every user of ``segmentation``), the pictures (``views.render``, ``views.strain``,
 #: ``personalisation.error_map``), ``geometry.mesh`` (pymeshlab, for one check).
 LAZY = {
+    "vtkmodules.vtkCommonCore": 162,             # VTK's core with vtkCommonDataModel, util and vtkIOXML
+    "vtkmodules.vtkCommonDataModel": 162,
+    "vtkmodules.util": 162,
+    "vtkmodules.vtkIOXML": 162,
     "SimpleITK": 94,
     "pandas": 350,
     "meshio": 112,
@@ -46,6 +51,7 @@ LAZY = {
     "scipy.special": 352,
     "scipy.sparse": 475,                         # scipy.sparse.csgraph
     "skimage.morphology": 409,
+    "skimage.segmentation": 627,                 # random_walker, loaded on first use (lazy loader)
     "vtkmodules.vtkRenderingCore": 96,           # with OpenGL2, FreeType and Annotation, always together
     "vtkmodules.vtkRenderingOpenGL2": 83,
     "vtkmodules.vtkRenderingFreeType": 35,       # only ever imported with vtkRenderingCore
@@ -198,10 +204,11 @@ def layer_violations(imports, package) -> list:
 
 def lazy_violations(imports, package, lazy=LAZY, pending=frozenset()) -> list:
     """One message per import inside a function, unless of a ``lazy`` third-party module."""
-    bad = []
+    bad, seen = [], set()
     for imp in imports:
-        if not imp.in_function or imp.module in pending:
+        if not imp.in_function or imp.module in pending or (imp.module, imp.line) in seen:
             continue
+        seen.add((imp.module, imp.line))   # one message per statement
         if imp.target == package or imp.target.startswith(package + "."):
             bad.append(f"{imp} inside a function: internal imports go at the top of the module")
         elif not any(imp.target == name or imp.target.startswith(name + ".") for name in lazy):

@@ -30,7 +30,7 @@ def mesh_text(nodes, cells, cell_type, cell_sets=None, point_sets=None, float_fm
     """``*HEADING`` ... ``*NODE``, ``*ELEMENT``, ``*ELSET`` and ``*NSET`` text of one cell block,
     as ``meshio.write(..., file_format="abaqus", float_fmt=float_fmt)`` writes it (0-based
     ids in; sets are ``{name: ids}``, empty element sets left out as meshio does)."""
-    import meshio  # lazily, for its version: ~0.27 s of start-up for every job that loads fe.export
+    import meshio  # lazily, for its version: ~0.1 s of start-up for every job that loads fe.export
 
     nodes = np.asarray(nodes, dtype=np.float64)
     cells = np.asarray(cells, dtype=np.int64)

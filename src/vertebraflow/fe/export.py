@@ -244,7 +244,7 @@ def write_gmsh(model: FEModel, path):
     section that ties elements to physical groups, and its ASCII element data is
     unreadable with NumPy 2 (checked with meshio 5.3.5).
     """
-    import meshio  # lazily: ~0.27 s, and spine.discs loads this module for FEPart alone
+    import meshio  # lazily: ~0.1 s, and spine.discs loads this module for FEPart alone
 
     e = np.array([m["modulus_mpa"] for m in model.materials])[model.element_material]
     rho = np.array([m["density_g_cm3"] for m in model.materials])[model.element_material]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vertebraflow.geometry.mesh import compact, cross_rows
+from vertebraflow.geometry.topology import compact, cross_rows
 
 
 def determinants(nodes, tets):

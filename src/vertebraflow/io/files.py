@@ -22,10 +22,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
-from vtkmodules.vtkCommonCore import vtkPoints
-from vtkmodules.vtkCommonDataModel import VTK_TETRA, vtkCellArray, vtkUnstructuredGrid
-from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
 
 from vertebraflow.io.nifti import check_nifti, is_nifti
 from vertebraflow.io.ply import read_ply_checked
@@ -283,6 +279,11 @@ def write_vtu(path, nodes, tets, cell_data=None):
     meshio's base64 zlib-6 and smaller (docs/tuning.md), which matters when a cohort
     writes one per vertebra.
     """
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import VTK_TETRA, vtkCellArray, vtkUnstructuredGrid
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
+
     nodes = np.ascontiguousarray(nodes, dtype=np.float64).reshape(-1, 3)
     tets = np.ascontiguousarray(tets, dtype=np.int64).reshape(-1, 4)
     grid = vtkUnstructuredGrid()
@@ -315,6 +316,9 @@ def read_vtu(path):
     The file is checked against what it declares (:func:`vertebraflow.io.vtu.read_grid`), its
     tets against its nodes, and against its stage's sidecar (:mod:`vertebraflow.io.promises`).
     """
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonDataModel import VTK_TETRA
+
     grid = read_grid(path)
     if grid.GetNumberOfPoints() == 0:
         raise ValueError(f"{path}: not a readable VTK unstructured grid (no points)")

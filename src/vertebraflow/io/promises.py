@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vertebraflow.geometry.mesh import edge_face_counts
 from vertebraflow.geometry.tets import tet_inversions
+from vertebraflow.geometry.topology import edge_face_counts
 from vertebraflow.io.ply import MeshFileError
 
 #: keys of a sidecar that describe the mesh beside it: surface (PLY) and tetrahedral (VTU)

@@ -10,10 +10,6 @@ import re
 import struct
 from pathlib import Path
 
-from vtkmodules.util.misc import calldata_type
-from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand
-from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
-
 from vertebraflow.io.ply import MeshFileError
 
 PIECE = re.compile(rb'<Piece\s+NumberOfPoints="\s*(\d+)\s*"\s+NumberOfCells="\s*(\d+)\s*"')
@@ -97,6 +93,10 @@ def _declared(path):
 def read_grid(path):
     """The ``vtkUnstructuredGrid`` of a ``.vtu``, refused (naming the file) when VTK reports an error
     or the grid or any of its arrays does not have the points and cells the file declares."""
+    from vtkmodules.util.misc import calldata_type
+    from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")

@@ -27,7 +27,6 @@ import warnings
 
 import numpy as np
 from scipy import ndimage as ndi
-from skimage.segmentation import random_walker
 
 from . import morphology as morph
 from vertebraflow.geometry import components
@@ -181,6 +180,8 @@ def separate_neighbours(hu, solid, spacing, seed_index):
     (array index) and a JSON-able summary (axis, end plates, disc planes found, or why
     the box needed no cut).
     """
+    from skimage.segmentation import random_walker
+
     core = body_core(solid, spacing, seed_index)
     body_index = np.argwhere(core).mean(axis=0)
     hs = smoothed(hu, spacing)
