@@ -36,7 +36,7 @@ LAYERS = (
 #: every user of ``segmentation``), the pictures (``views.render``, ``views.strain``,
 #: ``personalisation.error_map``), ``geometry.mesh`` (pymeshlab, for one check).
 LAZY = {
-    "vtkmodules.vtkCommonCore": 162,             # VTK's core with vtkCommonDataModel, util and vtkIOXML
+    "vtkmodules.vtkCommonCore": 162,             # with vtkCommonDataModel, util, vtkIOXML, after numpy alone
     "vtkmodules.vtkCommonDataModel": 162,
     "vtkmodules.util": 162,
     "vtkmodules.vtkIOXML": 162,
