@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from vertebraflow.personalisation.kriging import KrigingDeformation
-from vertebraflow.io.control_points import CONTROL_POINTS
+from vertebraflow.anatomy import CONTROL_POINTS
 from vertebraflow.personalisation.indices import level_measures, spine_indices
 
 from test_control_points import LEVELS, label_levels

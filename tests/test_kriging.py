@@ -237,13 +237,13 @@ def test_markups_point_is_named(tmp_path):
 
 
 def test_singular_system_from_scipy_is_reraised(tmp_path, monkeypatch):
-    import scipy.interpolate
+    import vertebraflow.personalisation.kriging as kr
 
     class Singular:
         def __init__(self, *a, **k):
             raise np.linalg.LinAlgError("Singular matrix.")
 
-    monkeypatch.setattr(scipy.interpolate, "RBFInterpolator", Singular)
+    monkeypatch.setattr(kr, "RBFInterpolator", Singular)
     path = _paired(tmp_path)
     with pytest.raises(ControlPointError, match="singular") as err:
         _fit(path)
@@ -413,7 +413,7 @@ def test_a_final_name_the_standard_lacks_is_refused_with_its_row(tmp_path, paper
 
 def test_the_names_both_give_are_used_at_least_the_six():
     """A standard with the extended set, a subject with the six and two more: eight points, exact there."""
-    from vertebraflow.io.control_points import EXTENDED
+    from vertebraflow.anatomy import EXTENDED
 
     rng = np.random.default_rng(4)
     names = list(CONTROL_POINTS) + list(EXTENDED)

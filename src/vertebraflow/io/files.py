@@ -12,6 +12,9 @@ next job writing the same output (:mod:`vertebraflow.io.temporaries`).
 from __future__ import annotations
 
 import contextlib
+import csv
+import errno
+import io as _stdio
 import json
 import os
 import shutil
@@ -20,7 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vertebraflow.io.nifti import check_nifti, is_nifti
+from vertebraflow.io.ply import read_ply_checked
+from vertebraflow.io.promises import check_promise
 from vertebraflow.io.temporaries import clean_exit_on_sigterm, remove_stale_temporaries
+from vertebraflow.io.vtu import read_grid
 
 
 @contextlib.contextmanager
@@ -120,8 +127,6 @@ def write_image(image, path):
     The file is read back before it is renamed into place: ITK's NIfTI writer can
     leave a truncated file on a full disk without reporting an error.
     """
-    import errno
-
     import SimpleITK as sitk
 
     with atomic_output(path) as tmp:
@@ -140,8 +145,6 @@ def read_image(path):
     """Read an image with SimpleITK; a NIfTI file is first checked against its header
     (:func:`vertebraflow.io.nifti.check_nifti`): ITK reads a truncated one without an error."""
     import SimpleITK as sitk
-
-    from vertebraflow.io.nifti import check_nifti, is_nifti
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no such file")
@@ -183,8 +186,6 @@ def read_tsv(path, columns=(), **options):
     """A TSV table an earlier stage wrote, as a pandas DataFrame, checked first: its header
     has ``columns`` and every row as many cells as the header (a cut file ends mid-row).
     ``options`` go to :func:`pandas.read_csv`."""
-    import csv
-
     import pandas as pd
 
     with open(path, newline="") as fh:
@@ -206,9 +207,6 @@ def write_rows_tsv(rows, columns, path):
 
     The csv module instead of pandas: a per-subject job should not pay pandas' import.
     """
-    import csv
-    import io as _stdio
-
     def cell(v):
         if isinstance(v, (float, np.floating)):
             return "%.6g" % v
@@ -269,9 +267,6 @@ def read_ply(path):
     The file is checked against its header (:func:`vertebraflow.io.ply.read_ply_checked`)
     and against its stage's sidecar (:mod:`vertebraflow.io.promises`).
     """
-    from vertebraflow.io.ply import read_ply_checked
-    from vertebraflow.io.promises import check_promise
-
     vertices, faces = read_ply_checked(path)
     check_promise(path, vertices, faces)
     return vertices, faces
@@ -323,9 +318,6 @@ def read_vtu(path):
     """
     from vtkmodules.util.numpy_support import vtk_to_numpy
     from vtkmodules.vtkCommonDataModel import VTK_TETRA
-
-    from vertebraflow.io.promises import check_promise
-    from vertebraflow.io.vtu import read_grid
 
     grid = read_grid(path)
     if grid.GetNumberOfPoints() == 0:

@@ -46,8 +46,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage as ndi
 
+from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS
 from vertebraflow.geometry import mesh as _mesh
-from vertebraflow.io.control_points import EXTENDED, CONTROL_POINTS, ControlPoints
+from vertebraflow.io.control_points import ControlPoints
 from vertebraflow.meshing.marching_cubes import marching_cubes
 from .surface_queries import corner as _corner, ray_hits
 from .frame import (WORK_SPACING_MM, FrameGrid, DetectionError, analyse, largest, mask_frame, prepare_mask,

@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from vertebraflow import io
+from vertebraflow.anatomy import LEVELS, canonical_level, level_order, sorted_levels
 from vertebraflow.fe.export import FEPart
 from vertebraflow.geometry.mesh import enclosed, is_closed_manifold, signed_volume, surface_area
 from vertebraflow.geometry.tets import tet_quality
@@ -61,7 +62,6 @@ from vertebraflow.meshing.tetmesh import tetrahedralize
 from vertebraflow.personalisation.indices import endplate_planes, vertebra_axes
 from vertebraflow.spine.disc_shape import (MIN_THICKNESS_MM, BoneSurface, ColumnGrid, DiscError, cast_columns, disc_surface, outline,
                          polygon_area)
-from vertebraflow.spine.model import LEVELS, canonical_level, level_order, sorted_levels
 
 log = logging.getLogger("vertebraflow")
 

@@ -1,55 +1,26 @@
-"""The stacked spine: level names and order, one mesh, the multiblock (pictures: ``render``).
+"""The stacked spine: one mesh, the multiblock (pictures: ``render``).
 
 All coordinates are patient mm, LPS (+x patient Left, +y Posterior, +z Superior), as
-everywhere in the workflow.  Levels are named ``C1..C7``, ``T1..T12``, ``L1..L5``,
-``S1`` and always handled in anatomical order (cranial first), see :func:`level_order`.
+everywhere in the workflow.  Levels are stacked in anatomical order (cranial first), see
+:func:`vertebraflow.anatomy.level_order`.
 The spinal indices (Cobb angle, lordosis, kyphosis, axial rotations) are measured by
 :mod:`vertebraflow.personalisation.indices`.
 """
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
+from vtkmodules.util.numpy_support import numpy_to_vtk
+from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet, vtkMultiBlockDataSet
+from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataReader, vtkXMLMultiBlockDataWriter
 
-#: All level names in anatomical order (cranial first); the index is the level label.
-LEVELS = tuple([f"C{i}" for i in range(1, 8)] + [f"T{i}" for i in range(1, 13)]
-               + [f"L{i}" for i in range(1, 6)] + ["S1"])
-_LEVEL_INDEX = {name: i for i, name in enumerate(LEVELS)}
-_LEVEL_RE = re.compile(r"^(?:vertebrae_)?([CTLS])(\d{1,2})$", re.IGNORECASE)
-
-
-def level_order(name) -> int:
-    """Anatomical index of a level name: ``C1`` -> 0 ... ``C7`` -> 6, ``T1`` -> 7 ...
-    ``T12`` -> 18, ``L1`` -> 19 ... ``L5`` -> 23, ``S1`` -> 24.
-
-    Case-insensitive; TotalSegmentator's ``vertebrae_L3`` is accepted too.  Use as a
-    sort key: ``sorted(levels, key=level_order)``.  Raises ``ValueError`` otherwise.
-    """
-    return _LEVEL_INDEX[canonical_level(name)]
-
-
-def canonical_level(name) -> str:
-    """``'l3'``, ``'vertebrae_L3'`` -> ``'L3'``; ``ValueError`` for an unknown level."""
-    m = _LEVEL_RE.match(str(name).strip())
-    if m:
-        canon = f"{m.group(1).upper()}{int(m.group(2))}"
-        if canon in _LEVEL_INDEX:
-            return canon
-    raise ValueError(f"unknown vertebra level {name!r}; expected one of C1..C7, T1..T12, L1..L5, S1")
-
-
-def sorted_levels(levels):
-    """Level names sorted cranial -> caudal (names kept as given); duplicates rejected."""
-    levels = list(levels)
-    canon = [canonical_level(n) for n in levels]
-    if len(set(canon)) != len(canon):
-        raise ValueError(f"level given twice: {levels}")
-    return sorted(levels, key=level_order)
+from vertebraflow.anatomy import canonical_level, level_order, sorted_levels
+from vertebraflow.geometry.mesh import from_polydata, to_polydata
+from vertebraflow.io.files import clean_exit_on_sigterm, remove_stale_temporaries, replace_directory
 
 
 # ------------------------------------------------------------------ one mesh, one multiblock
@@ -97,11 +68,6 @@ def stack(meshes_by_level):
 
 
 def _multiblock(meshes_by_level):
-    from vtkmodules.util.numpy_support import numpy_to_vtk
-    from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet, vtkMultiBlockDataSet
-
-    from vertebraflow.geometry.mesh import to_polydata
-
     items = _meshes(meshes_by_level)
     mb = vtkMultiBlockDataSet()
     mb.SetNumberOfBlocks(len(items))
@@ -117,11 +83,6 @@ def _multiblock(meshes_by_level):
 
 def read_multiblock(path_vtm) -> dict:
     """``{block name: (vertices, faces)}`` of a .vtm written by :func:`write_multiblock`."""
-    from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet
-    from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataReader
-
-    from vertebraflow.geometry.mesh import from_polydata
-
     path_vtm = Path(path_vtm)
     if not path_vtm.is_file():
         raise FileNotFoundError(path_vtm)
@@ -155,10 +116,6 @@ def write_multiblock(path_vtm, meshes_by_level):
     the indices) Snakemake removes both, not only the .vtm (a failed subject used to
     leave ``spine/spine_0.vtp`` behind).
     """
-    from vtkmodules.vtkIOXML import vtkXMLMultiBlockDataWriter
-
-    from vertebraflow.io.files import clean_exit_on_sigterm, remove_stale_temporaries, replace_directory
-
     path_vtm = Path(path_vtm)
     if path_vtm.suffix != ".vtm":
         raise ValueError(f"{path_vtm}: expected a .vtm file name")
