@@ -50,6 +50,7 @@ LAZY = {
     "scipy.signal": 1502,
     "scipy.special": 352,
     "scipy.sparse": 475,                         # scipy.sparse.csgraph
+    "scipy.spatial": 549,                        # cKDTree
     "skimage.morphology": 409,
     "skimage.segmentation": 627,                 # random_walker, loaded on first use (lazy loader)
     "vtkmodules.vtkRenderingCore": 96,           # with OpenGL2, FreeType and Annotation, always together

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import triangle
+from skimage import measure
 from vtkmodules.vtkCommonCore import reference
 from vtkmodules.vtkCommonDataModel import vtkGenericCell
 from vtkmodules.vtkFiltersFlowPaths import vtkModifiedBSPTree
@@ -213,7 +214,7 @@ def outline(ok, xs, ys, centre_ij, inset_mm, edge_mm):
     """
     from matplotlib.path import Path as MplPath   # lazy (0.43 s), as in ColumnGrid
     from scipy import ndimage
-    from skimage import measure, morphology
+    from skimage import morphology
 
     region = components.containing(ok, centre_ij)
     if not region.any():
