@@ -6,7 +6,7 @@ votes with up to 9 random rays per point.  The rays of the point at index ``i`` 
 call's input come from a ``vtkRandomPool`` of ``max(n, 1500)`` values read from
 position ``i`` on.  :class:`ParityTest` builds the locator once and calls the filter's
 own static ``IsInsideSurface`` with that pool and that index, so each verdict is the
-filter's, for any subset and order of points asked about (``tests/test_guards_fast.py``
+filter's, for any subset and order of points asked about (``tests/test_guards.py``
 compares them); :meth:`ParityTest.first_inside` stops at the first inside point.
 """
 from __future__ import annotations

@@ -9,7 +9,7 @@ vertices are first sorted out on a voxel grid: a voxel that no triangle (enlarge
 :data:`CLEARANCE_MM`) touches and that connects to the grid's border through such voxels
 is outside the surface, by at least that clearance, and its points are dropped.  Only
 points that cannot be inside are dropped, so the depth is that of the full test
-(``tests/test_guards_fast.py`` compares them).  The inside points are then confirmed
+(``tests/test_guards.py`` compares them).  The inside points are then confirmed
 deepest first with VTK's own verdicts (:class:`~vertebraflow.geometry.parity.ParityTest`),
 stopping at the first confirmed one.  A :class:`ClosedSurface` is prepared once per
 vertebra and serves both of its neighbours.
