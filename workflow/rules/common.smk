@@ -11,6 +11,7 @@ from vertebraflow.workflow.sheets import load_subjects, load_vertebrae
 from vertebraflow.io.points_table import is_points_table, load_points_table
 from vertebraflow.radiography.sheet import load_radiographs, radiograph_subjects, row_inputs
 from vertebraflow.workflow import cohort
+from vertebraflow.stages.subject_files import subject_paths
 
 
 # --config key={a: true} arrives as strings and YAML 1.1 reads 1e9 as a string: coerce
@@ -61,6 +62,7 @@ def subject_report(path, **kwargs):
     return report(path, **kwargs) if REPORT_SUBJECTS else path
 
 STD = "results/standard/{level}"
+SUBJ = "results/subjects/{subject}"
 
 
 wildcard_constraints:
@@ -70,6 +72,11 @@ wildcard_constraints:
 
 def vertebra(wildcards):
     return VERTEBRAE[wildcards.level]
+
+
+def sheet_value(column):
+    """Param function: the level's value in the vertebrae sheet's ``column`` (None when empty)."""
+    return lambda wildcards: vertebra(wildcards).get(column)
 
 
 def dicom_files(wildcards):
@@ -133,6 +140,16 @@ def subject_sources(wildcards):
 
 def subject_digest(wildcards):
     return POINT_DIGESTS.get(wildcards.subject, "")
+
+
+def subject_standard(name):
+    """Input function: the standard file ``name`` (e.g. mc.ply) of each of the subject's levels."""
+    return lambda wildcards: expand(f"{STD}/{name}", level=subject_levels(wildcards))
+
+
+def batch_standard(name):
+    """Input function: the standard file ``name`` of each level the batch's subjects use."""
+    return lambda wildcards: expand(f"{STD}/{name}", level=batch_levels(wildcards))
 
 
 def batch_levels(wildcards):
@@ -199,23 +216,14 @@ def subject_discs(wildcards):
 def subject_outputs():
     """The per-subject files cohort.outputs asks for (tables come from the batches), less those
     the batches write (their manifests stand for them)."""
-    chosen = [o for o in OUTPUTS if o not in BATCH_FILES]
-    names = []
-    if "meshes" in chosen:
-        names += ["vertebrae", "deformation.tsv", "indices.json"]
-    if "spine" in chosen:
-        names += ["spine.vtm", "spine.ply", "indices.json"]
-    if "picture" in chosen:
-        names += ["spine.png"]
-    if "fe" in chosen:
-        names += ["fe/materials.tsv"] + [f"fe/{{subject}}.{ext}" for ext in FE_FORMATS]
-    if "viewer" in chosen:
-        names += ["viewer.html"]
-    if config["spine"]["discs"] and cohort.heavy_outputs(OUTPUTS):
-        names += ["discs", "discs.tsv", "discs.png"]
-    names = list(dict.fromkeys(names))
+    chosen = [o for o in OUTPUTS if o not in BATCH_FILES]  # vertebraflow.stages.subject_files names them
+    discs = ["discs", "discs.tsv", "discs.png"] if config["spine"]["discs"] and cohort.heavy_outputs(OUTPUTS) else []
     manifests = expand(f"{BATCH}/files.tsv", batch=sorted(BATCHES)) if BATCH_FILES else []
-    return manifests + [f"results/subjects/{s}/{n}".replace("{subject}", s) for s in sorted(SUBJECTS) for n in names]
+    return manifests + [
+        str(path) for s in sorted(SUBJECTS)
+        for path in [*subject_paths("results/subjects", s, chosen, FE_FORMATS).values(),
+                     *(Path("results/subjects") / s / name for name in discs)]
+    ]
 
 
 def all_outputs():
@@ -248,12 +256,22 @@ def all_outputs():
 
 
 # Radiograph subjects (workflow/rules/radiographs.smk)
-RAD = "results/subjects/{subject}"
+RAD = SUBJ  # a radiograph subject's files are a subject's
 RADIOGRAPH_SUBJECT = "|".join(re.escape(s) for s in sorted(RADIOGRAPHS)) or "(?!)"
 
 
 def radiograph_levels(wildcards):
     return RADIOGRAPHS[wildcards.subject]["levels"]
+
+
+def radiograph_row(wildcards):
+    """The subject's row of the radiograph sheet (less its row number)."""
+    return {k: v for k, v in RADIOGRAPHS[wildcards.subject].items() if k != "_row"}
+
+
+def radiograph_standard(name):
+    """Input function: the standard file ``name`` of each level of the radiograph subject."""
+    return lambda wildcards: expand(f"{STD}/{name}", level=radiograph_levels(wildcards))
 
 
 def radiograph_images(wildcards):

@@ -6,7 +6,7 @@ rule discs:
     between the end plates, tetrahedralised, kept clear of both bones; its table and picture."""
     input:
         vertebrae=vertebrae_input(),
-        final=lambda wc: [SUBJECTS[wc.subject][lv] for lv in subject_levels(wc)],
+        final=subject_points,
     output:
         discs=directory(f"{SUBJ}/discs"),
         table=report(f"{SUBJ}/discs.tsv", caption="../report/discs.rst", category="Intervertebral discs",
@@ -16,6 +16,8 @@ rule discs:
     params:
         levels=subject_levels,
         vertebrae=subject_folder,
+        sources=subject_sources,  # {level: control points file, or the points table}
+        points=subject_digest,  # a points table's rows of this subject (the table is ancient)
         disc={k: v for k, v in config["spine"]["disc"].items() if k != "material"},
     log:
         "results/logs/discs/{subject}.log",

@@ -40,7 +40,7 @@ rule fe_subject:
     each element with its standard model's material."""
     input:
         vertebrae=vertebrae_input("fe"),
-        materials=lambda wc: expand(f"{STD}/material.vtu", level=subject_levels(wc)),
+        materials=subject_standard("material.vtu"),
         discs=subject_discs,  # spine.discs (workflow/rules/discs.smk)
         points=subject_points,  # end-plate regions
     output:

@@ -6,9 +6,9 @@ rule ingest:
         volume=f"{STD}/volume.nii.gz",
         geometry=f"{STD}/geometry.json",
     params:
-        folder=lambda wc: vertebra(wc)["dicom"],
-        series_uid=lambda wc: vertebra(wc).get("series_uid"),
-        resample_uneven_slices=config.get("ingest", {}).get("resample_uneven_slices", False),
+        folder=sheet_value("dicom"),
+        series_uid=sheet_value("series_uid"),
+        resample_uneven_slices=config["ingest"]["resample_uneven_slices"],
         correct_gantry_tilt=config["ingest"]["correct_gantry_tilt"],
         keep_series_description=config["ingest"]["keep_series_description"],
         max_slice_mb=config["ingest"]["max_slice_mb"],

@@ -1,6 +1,3 @@
-SUBJ = "results/subjects/{subject}"
-
-
 rule landmarks:
     """Initial control points on the standard model: the six stereo-radiographic points and
     the extended set (detected, or the sheet's file)."""
@@ -32,10 +29,10 @@ rule personalise:
     tets) onto its control points, then the stacked spine, its picture and indices.
     One job per subject keeps start-up and imports out of the per-vertebra cost."""
     input:
-        initial=lambda wc: expand(f"{STD}/landmarks.csv", level=subject_levels(wc)),
-        surface=lambda wc: expand(f"{STD}/mc.ply", level=subject_levels(wc)),
-        decimated=lambda wc: expand(f"{STD}/decimated.ply", level=subject_levels(wc)),
-        tets=lambda wc: expand(f"{STD}/cdt.vtu", level=subject_levels(wc)),
+        initial=subject_standard("landmarks.csv"),
+        surface=subject_standard("mc.ply"),
+        decimated=subject_standard("decimated.ply"),
+        tets=subject_standard("cdt.vtu"),
         final=subject_points,
     output:
         vertebrae=directory(f"{SUBJ}/vertebrae"),
@@ -75,10 +72,10 @@ rule personalise_batch:
     A subject that fails is a `failed` row of the status table with its reason; the job
     goes on with the others and succeeds."""
     input:
-        initial=lambda wc: expand(f"{STD}/landmarks.csv", level=batch_levels(wc)),
-        surface=lambda wc: expand(f"{STD}/mc.ply", level=batch_levels(wc)),
-        decimated=lambda wc: expand(f"{STD}/decimated.ply", level=batch_levels(wc)),
-        tets=lambda wc: expand(f"{STD}/cdt.vtu", level=batch_levels(wc)),
+        initial=batch_standard("landmarks.csv"),
+        surface=batch_standard("mc.ply"),
+        decimated=batch_standard("decimated.ply"),
+        tets=batch_standard("cdt.vtu"),
         final=batch_points,
         materials=batch_materials,  # the FE files' standard materials, when the batch writes them
     output:

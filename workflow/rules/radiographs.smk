@@ -7,13 +7,13 @@ rule reconstruct_points:
     reprojection error, with propagated uncertainty and the views' consistency checks."""
     input:
         files=lambda wc: row_inputs(RADIOGRAPHS[wc.subject]),
-        standard=lambda wc: expand(f"{STD}/landmarks.csv", level=radiograph_levels(wc)),
-        meshes=lambda wc: expand(f"{STD}/mc.ply", level=radiograph_levels(wc)),  # single-view points
+        standard=radiograph_standard("landmarks.csv"),
+        meshes=radiograph_standard("mc.ply"),  # single-view points
     output:
         table=f"{RAD}/reconstruction.tsv",
         summary=f"{RAD}/reconstruction.json",
     params:
-        row=lambda wc: {k: v for k, v in RADIOGRAPHS[wc.subject].items() if k != "_row"},
+        row=radiograph_row,
         levels=radiograph_levels,
         max_ray_gap_mm=config["radiography"]["max_ray_gap_mm"],
         sigma_px=config["radiography"]["sigma_px"],
@@ -66,7 +66,7 @@ rule radiograph_overlay:
         subject_report(f"{RAD}/radiographs.png", caption="../report/radiographs.rst", category="Subjects",
                labels={"subject": "{subject}", "figure": "radiographs"}),
     params:
-        row=lambda wc: {k: v for k, v in RADIOGRAPHS[wc.subject].items() if k != "_row"},
+        row=radiograph_row,
         levels=radiograph_levels,
         vertebrae=subject_folder,
     wildcard_constraints:

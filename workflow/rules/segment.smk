@@ -6,8 +6,8 @@ rule roi:
     output:
         roi=f"{STD}/roi.nii.gz",
     params:
-        label=lambda wc: vertebra(wc).get("label"),
-        crop_mm=lambda wc: vertebra(wc).get("crop_mm"),
+        label=sheet_value("label"),
+        crop_mm=sheet_value("crop_mm"),
         margin_mm=config["roi"]["margin_mm"],
     log:
         "results/logs/roi/{level}.log",
@@ -38,9 +38,9 @@ rule segment:
         table=f"{STD}/segmentation.tsv",
         summary=f"{STD}/segmentation.json",
     params:
-        label=lambda wc: vertebra(wc).get("label"),
-        crop_mm=lambda wc: vertebra(wc).get("crop_mm"),
-        seed_mm=lambda wc: vertebra(wc).get("seed_mm"),
+        label=sheet_value("label"),
+        crop_mm=sheet_value("crop_mm"),
+        seed_mm=sheet_value("seed_mm"),
         resample_mm=config["resample_mm"],
         levels=config["segmentation"]["levels"],
         bone_classes=config["segmentation"]["bone_classes"],

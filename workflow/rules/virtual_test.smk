@@ -52,7 +52,7 @@ rule virtual_test_subject:
     a standard level is, one row per level."""
     input:
         vertebrae=vertebrae_input(),
-        materials=lambda wc: expand(f"{STD}/material.vtu", level=subject_levels(wc)),
+        materials=subject_standard("material.vtu"),
         points=subject_points,
     output:
         report(f"{SUBJ}/virtual_test.tsv", caption="../report/virtual_test.rst", category="Virtual test",

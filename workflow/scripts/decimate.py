@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import decimate
+from vertebraflow.stages.standard import decimate
 
 with rule_logging(snakemake.log[0]):
     decimate(

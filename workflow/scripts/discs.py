@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import discs_subject
+from vertebraflow.stages.discs import discs_subject
 
 levels = snakemake.params.levels
 with rule_logging(snakemake.log[0]):
@@ -7,9 +7,9 @@ with rule_logging(snakemake.log[0]):
         snakemake.wildcards.subject,
         levels,
         snakemake.params.vertebrae,
-        dict(zip(levels, snakemake.input.final)),
+        snakemake.params.sources,
         discs_dir=snakemake.output.discs,
         table=snakemake.output.table,
         png=snakemake.output.png,
-        disc=snakemake.params.disc,
+        **snakemake.params.disc,
     )

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import fe_standard
+from vertebraflow.stages.export import fe_standard
 
 with rule_logging(snakemake.log[0]):
     fe_standard(

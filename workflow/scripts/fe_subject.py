@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import fe_subject
+from vertebraflow.stages.export import fe_subject
 
 levels = snakemake.params.levels
 with rule_logging(snakemake.log[0]):

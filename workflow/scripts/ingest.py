@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import ingest
+from vertebraflow.stages.ingest import ingest
 
 with rule_logging(snakemake.log[0]):
     ingest(

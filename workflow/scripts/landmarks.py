@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import control_points
+from vertebraflow.stages.personalise import control_points
 
 with rule_logging(snakemake.log[0]):
     control_points(

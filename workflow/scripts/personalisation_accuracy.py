@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import personalisation_accuracy
+from vertebraflow.stages.accuracy import personalisation_accuracy
 
 p = snakemake.params
 with rule_logging(snakemake.log[0]):

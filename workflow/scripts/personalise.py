@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import personalise_subject
+from vertebraflow.stages.personalise import personalise_subject
 
 levels = snakemake.params.levels
 inp, out = snakemake.input, snakemake.output

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import make_roi
+from vertebraflow.stages.segment import make_roi
 
 with rule_logging(snakemake.log[0]):
     make_roi(

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import segment
+from vertebraflow.stages.segment import segment
 
 with rule_logging(snakemake.log[0]):
     segment(

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import tables
+from vertebraflow.stages.tables import tables
 
 with rule_logging(snakemake.log[0]):
     tables(

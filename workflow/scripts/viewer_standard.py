@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages import viewer_standard
+from vertebraflow.stages.export import viewer_standard
 
 inp = snakemake.input
 with rule_logging(snakemake.log[0]):

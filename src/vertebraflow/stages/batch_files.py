@@ -10,49 +10,32 @@ removed first), and the batch's manifest lists every file written with its size.
 from __future__ import annotations
 
 import logging
+import shutil
 from pathlib import Path
 
 from vertebraflow import io
+from vertebraflow.fe.material import read_material_vtu
+from vertebraflow.stages.export import write_subject_fe, write_subject_viewer
+from vertebraflow.stages.personalise import DEFORMATION_COLUMNS, plausibility_summary, stack_spine, write_vertebrae
+from vertebraflow.stages.subject_files import KINDS, subject_paths
 
 log = logging.getLogger("vertebraflow")
 
-#: what a batch can write for each subject (``cohort.outputs`` less ``tables``)
-KINDS = ("meshes", "spine", "picture", "fe", "viewer")
 MANIFEST_COLUMNS = ["subject", "path", "bytes"]
-
-
-def subject_paths(root, subject, kinds, formats=("inp", "msh", "feb")):
-    """``{name: path}`` of the files ``kinds`` give a subject under ``root/subject``, as the
-    per-subject rules name them (``vertebrae`` and ``spine_pieces`` are folders)."""
-    d = Path(root) / subject
-    paths = {}
-    if "meshes" in kinds:
-        paths |= {"vertebrae": d / "vertebrae", "deformation": d / "deformation.tsv"}
-    if "spine" in kinds:
-        paths |= {"vtm": d / "spine.vtm", "spine_pieces": d / "spine", "ply": d / "spine.ply"}
-    if "picture" in kinds:
-        paths["png"] = d / "spine.png"
-    if {"meshes", "spine", "picture"} & set(kinds):
-        paths["indices"] = d / "indices.json"
-    if "fe" in kinds:
-        paths |= {ext: d / "fe" / f"{subject}.{ext}" for ext in formats}
-        paths |= {"axes": d / "fe" / f"{subject}_axes.json", "materials": d / "fe" / "materials.tsv"}
-    if "viewer" in kinds:
-        paths["viewer"] = d / "viewer.html"
-    return paths
 
 
 class SubjectFiles:
     """Writes the chosen files of each subject of a batch; the standard materials are read once."""
 
-    def __init__(self, root, kinds, formats=("inp", "msh", "feb"), standard_materials=None, material=None):
+    def __init__(self, root, kinds, formats, standard_materials=None, material=None):
         unknown = set(kinds) - set(KINDS)
         if unknown:
             raise ValueError(f"unknown per-subject outputs {sorted(unknown)}; expected some of {list(KINDS)}")
-        if "fe" in kinds and not standard_materials:
-            raise ValueError("the fe output needs each level's standard material.vtu (standard_materials)")
+        if "fe" in kinds and (not standard_materials or material is None):
+            raise ValueError("the fe output needs each level's standard material.vtu (standard_materials) "
+                             "and the material config (material)")
         self.root, self.kinds, self.formats = Path(root), tuple(kinds), tuple(formats)
-        self.standard_materials, self.material = dict(standard_materials or {}), material or {}
+        self.standard_materials, self.material = dict(standard_materials or {}), material
         self._materials = {}
         self.written = []  # manifest rows
 
@@ -61,8 +44,6 @@ class SubjectFiles:
 
     def clear(self, subject):
         """Remove what an earlier run wrote for ``subject`` (a subject that now fails keeps nothing)."""
-        import shutil
-
         for path in self.paths(subject).values():
             if path.is_dir():
                 shutil.rmtree(path)
@@ -70,12 +51,9 @@ class SubjectFiles:
                 path.unlink()
 
     def write(self, subject, moved, rows, points, finals, measured):
-        """``subject``'s files from its in-memory result (:func:`..subject.personalise_vertebrae`'s
+        """``subject``'s files from its in-memory result (:func:`~vertebraflow.personalisation.personalise.personalise_vertebrae`'s
         ``moved``, ``rows``, ``points`` in spine order, its ``measured`` indices) and its
         ``finals`` (every control point read, as the FE regions and the viewer read them)."""
-        from vertebraflow.stages.subject import DEFORMATION_COLUMNS, plausibility_summary, stack_spine, \
-            write_vertebrae
-
         p = self.paths(subject)
         if "vertebrae" in p:
             write_vertebrae(p["vertebrae"], moved)
@@ -88,17 +66,12 @@ class SubjectFiles:
         if "fe" in self.kinds:
             self._write_fe(subject, moved, finals, p)
         if "viewer" in p:
-            from vertebraflow.stages.export import write_subject_viewer
-
             write_subject_viewer(subject, {lv: m["surface"] for lv, m in moved.items()}, finals, p["viewer"])
         for path in p.values():
             files = sorted(f for f in path.rglob("*") if f.is_file()) if path.is_dir() else [path]
             self.written += [{"subject": subject, "path": str(f), "bytes": f.stat().st_size} for f in files]
 
     def _write_fe(self, subject, moved, finals, p):
-        from vertebraflow.fe.material import read_material_vtu
-        from vertebraflow.stages.export import write_subject_fe
-
         finals = {lv: finals[lv] for lv in moved}
         for lv in moved:
             if lv not in self._materials:

@@ -4,7 +4,7 @@ A batch pays Python start-up, imports and the reading of each standard level onc
 all its subjects. A subject that fails (degenerate or implausible points, a kriging
 error) is recorded in the batch's status table with its reason; the others go on, and
 the job succeeds. Each subject's rows are computed by the functions a subject alone
-uses (:func:`vertebraflow.stages.subject.personalise_vertebrae`), so they are the same.
+uses (:func:`vertebraflow.personalisation.personalise.personalise_vertebrae`), so they are the same.
 """
 from __future__ import annotations
 
@@ -12,8 +12,12 @@ import logging
 import time
 
 from vertebraflow import io
-from vertebraflow.stages.subject import (DEFORMATION_COLUMNS, plausibility_summary, personalise_vertebrae,
-                                         read_standards)
+from vertebraflow.io.points_table import read_subject_points
+from vertebraflow.personalisation.indices import spine_indices
+from vertebraflow.personalisation.personalise import personalise_vertebrae
+from vertebraflow.spine.model import sorted_levels
+from vertebraflow.stages.personalise import (COHORT_DEFORMATION_COLUMNS, DEFORMATION_COLUMNS, plausibility_summary,
+                                             read_standards)
 
 log = logging.getLogger("vertebraflow")
 
@@ -25,8 +29,6 @@ INDEX_COLUMNS = ["subject", "levels", "cobb_deg", "cobb_upper_level", "cobb_lowe
 
 def indices_row(subject, measured, rows):
     """One row of ``results/tables/indices.tsv`` from a subject's indices and deformation rows."""
-    from vertebraflow.spine.model import sorted_levels
-
     levels = sorted_levels(measured["per_level"])
     out = {"subject": subject, "levels": ",".join(levels),
            "cobb_deg": measured["cobb"]["angle_deg"], "cobb_upper_level": measured["cobb"]["upper_level"],
@@ -40,8 +42,6 @@ def indices_row(subject, measured, rows):
 
 def index_columns(rows):
     """The indices table's columns: fixed ones, each level's axial rotation (spine order), warnings."""
-    from vertebraflow.spine.model import sorted_levels
-
     levels = sorted_levels({k[len("axial_rotation_"):-len("_deg")] for r in rows for k in r
                             if k.startswith("axial_rotation_")})
     return INDEX_COLUMNS + [f"axial_rotation_{lv}_deg" for lv in levels] + ["warnings"]
@@ -49,9 +49,8 @@ def index_columns(rows):
 
 def personalise_one(subject, levels, standards, finals, kriging, result=None):
     """A subject's deformation rows and indices row, with CPU seconds by step; ``result``
-    (a dict, optional) receives the in-memory ``moved``, ``points`` and ``measured``."""
-    from vertebraflow.personalisation.indices import spine_indices
-
+    (a dict, optional) receives the in-memory ``moved``, ``points`` and ``measured``; ``kriging``
+    is config ``kriging``."""
     timer = {}
     moved, rows, points = personalise_vertebrae(subject, levels, standards, finals, timer=timer, **kriging)
     cpu = time.process_time()
@@ -63,21 +62,19 @@ def personalise_one(subject, levels, standards, finals, kriging, result=None):
     return rows, indices_row(subject, measured, rows), timer
 
 
-def personalise_batch(subjects, standard_paths, *, status, deformation, indices, drift="constant", kernel="linear",
-                      nugget=0.0, prealign="rigid", files=None, manifest=None):
+def personalise_batch(subjects, standard_paths, *, status, deformation, indices, drift, kernel, nugget, prealign,
+                      files=None, manifest=None):
     """Personalise the ``subjects`` (``{subject: {level: points source}}``, in order) in one job.
 
     ``standard_paths`` maps each level used to its standard files (as
-    :func:`~vertebraflow.stages.subject.personalise_subject`). Writes the TSVs
+    :func:`~vertebraflow.stages.personalise.personalise_subject`; ``drift`` ... ``prealign``:
+    config ``kriging.*``). Writes the TSVs
     ``status`` (one row per subject: ``ok`` or ``failed`` with the reason, CPU seconds
     by step), ``deformation`` (the subjects' rows of the deformation table) and
     ``indices`` (one row per subject). With ``files`` (a
     :class:`~vertebraflow.stages.batch_files.SubjectFiles`) each subject's chosen files
     too, from the same in-memory result, and their list to ``manifest``. Returns the status rows.
     """
-    from vertebraflow.io.points_table import read_subject_points
-    from vertebraflow.spine.model import sorted_levels
-
     kriging = {"drift": drift, "kernel": kernel, "nugget": nugget, "prealign": prealign}
     standards = read_standards(sorted_levels({lv for lvs in subjects.values() for lv in lvs}), standard_paths)
     status_rows, deformation_rows, index_rows = [], [], []
@@ -121,9 +118,7 @@ def cohort_tables(status_tables, deformation_tables, indices_tables, *, status, 
 
     Rows are in subject order (as the per-subject tables were joined), whatever the batches.
     """
-    import pandas as pd
-
-    from vertebraflow.stages.subject import COHORT_DEFORMATION_COLUMNS
+    import pandas as pd  # here only: a batch job would pay its 0.6 s import without using it
 
     def joined(paths, columns):
         frames = [io.read_tsv(p, columns, dtype={"subject": str}, keep_default_na=False, na_values=[""])

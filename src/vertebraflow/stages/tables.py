@@ -7,16 +7,18 @@ column is added in one place, next to the code that computes it.
 """
 from __future__ import annotations
 
+import pandas as pd
+
 from vertebraflow import io
+from vertebraflow.io import dicom
+from vertebraflow.meshing import cdt, decimate, marching_cubes
+from vertebraflow.segmentation import vertebra
+from vertebraflow.segmentation.quality import quality_text
+from vertebraflow.stages.standard import COMPARISON_FIELDS
 
 
 def mesh_table():
     """``mesh_comparison.tsv``, (sidecar, its fields) in column order: the paper's Table 1, then the checks."""
-    # imported here, not at the top: every rule script imports vertebraflow.stages
-    from vertebraflow.io import dicom
-    from vertebraflow.meshing import cdt, decimate, marching_cubes
-    from vertebraflow.stages.standard import COMPARISON_FIELDS
-
     return (("geometry", dicom.TABLE_FIELDS), ("mc", marching_cubes.TABLE1_FIELDS), ("cdt", cdt.TABLE1_FIELDS),
             ("mc", marching_cubes.TABLE_FIELDS), ("cdt", cdt.TABLE_FIELDS), ("comparison", COMPARISON_FIELDS),
             ("decimated", decimate.TABLE_FIELDS))
@@ -24,8 +26,6 @@ def mesh_table():
 
 def segmentation_table():
     """``segmentation.tsv``: one row per vertebra."""
-    from vertebraflow.segmentation import vertebra
-
     return (("segmentation", vertebra.TABLE_FIELDS),)
 
 
@@ -39,8 +39,6 @@ def table_rows(levels, sidecars, layout, quality_from):
     ``sidecars`` maps a sidecar name to its files (one per level, in ``levels`` order);
     ``quality`` joins the ``quality_flags`` of the sidecars named in ``quality_from`` (a list).
     """
-    from vertebraflow.segmentation.quality import quality_text
-
     rows = []
     for i, level in enumerate(levels):
         loaded = {name: io.read_json(sidecars[name][i]) for name in dict.fromkeys([n for n, _ in layout] + quality_from)}
@@ -59,7 +57,5 @@ def tables(levels, sidecars, mesh_comparison, segmentation):
     ``sidecars`` maps ``geometry``, ``segmentation``, ``mc``, ``cdt``, ``decimated`` and
     ``comparison`` to their JSON files, one per level.
     """
-    import pandas as pd  # lazily: the per-subject jobs do without its import time
-
     io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, mesh_table(), ["segmentation", "mc"])), mesh_comparison)
     io.write_tsv(pd.DataFrame(table_rows(levels, sidecars, segmentation_table(), ["segmentation"])), segmentation)

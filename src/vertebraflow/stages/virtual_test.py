@@ -15,8 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+import meshio
+
 from vertebraflow import io
-from vertebraflow.fe import strength
+from vertebraflow.fe import calculix, strength
+from vertebraflow.fe import export as fe
+from vertebraflow.fe.compression import quadratic, write_compression
+from vertebraflow.fe.material import read_material_vtu
+from vertebraflow.fe.regions import boundary_element_faces, face_triangles
+from vertebraflow.geometry.tets import tet_volumes
+from vertebraflow.io.control_points import read_points
+from vertebraflow.io.points_table import read_subject_points
+from vertebraflow.spine.model import sorted_levels
+from vertebraflow.stages.export import assemble_model, subject_part, with_regions
+from vertebraflow.views.strain import render_strain
 
 log = logging.getLogger("vertebraflow")
 
@@ -26,10 +38,6 @@ VIRTUAL_TEST_COLUMNS = [
     "nominal_strain", "height_mm", "mean_area_mm2", "superior_area_mm2", "inferior_area_mm2", "axis_tilt_deg",
     "elements", "element_type", "boundary_conditions", "criterion", "solve_seconds",
 ]
-#: the config schema's ``virtual_test`` defaults, for calls outside the workflow
-DEFAULTS = {"displacement_mm": 0.1, "yield_strain_compression": strength.YIELD_COMPRESSION,
-            "yield_strain_tension": strength.YIELD_TENSION, "critical_fraction": strength.CRITICAL_FRACTION,
-            "element": "C3D10"}
 #: element types of the test; ccx solves both with SPOOLES, its direct solver (its iterative
 #: Cholesky solver is 30 % faster on C3D10 but leaves 0.3-1.3 % of the force unbalanced)
 ELEMENTS = ("C3D10", "C3D4")
@@ -42,17 +50,12 @@ def _criterion(cfg):
             f"(-{100 * cfg['yield_strain_compression']:g}% / +{100 * cfg['yield_strain_tension']:g}%)")
 
 
-def solve_compression(inp, part, superior, displacement_mm, height_mm, threads=1, cfg=None, workdir=None,
+def solve_compression(inp, part, superior, displacement_mm, height_mm, *, cfg, threads=1, workdir=None,
                       fractions=()):
     """Run ``inp`` (a :mod:`vertebraflow.fe.compression` model) in ``workdir`` (a temporary
     folder if None) and return (results dict, mesh (nodes, tets), (K,) min principal strain);
-    ``fractions``: further critical fractions, their strengths in ``strength_at``."""
-    import meshio
-
-    from vertebraflow.fe import calculix
-    from vertebraflow.geometry.tets import tet_volumes
-
-    cfg = {**DEFAULTS, **(cfg or {})}
+    ``cfg`` is config ``virtual_test``; ``fractions``: further critical fractions, their
+    strengths in ``strength_at``."""
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         job = Path(tmp) / Path(inp).name
         shutil.copy(inp, job)
@@ -79,13 +82,11 @@ def solve_compression(inp, part, superior, displacement_mm, height_mm, threads=1
     return out, (nodes, tets4), strength.principal_strains(tensors)[:, 0]
 
 
-def compression_model(part, points, cfg, material=None, workdir="."):
+def compression_model(part, points, cfg, material, workdir="."):
     """Write the compression model of one vertebra (an :class:`~vertebraflow.fe.export.FEPart`
-    with its control ``points``) with ``cfg['element']`` tets into ``workdir``; returns
-    (the ``.inp`` path, its regions as :func:`..export.with_regions` found them)."""
-    from vertebraflow.fe.compression import quadratic, write_compression
-    from vertebraflow.stages.export import assemble_model, with_regions
-
+    with its control ``points``) with ``cfg['element']`` tets into ``workdir`` (``cfg``: config
+    ``virtual_test``, ``material``: config ``material``); returns (the ``.inp`` path, its
+    regions as :func:`..export.with_regions` found them)."""
     if cfg["element"] not in ELEMENTS:
         raise ValueError(f"virtual_test.element = {cfg['element']!r}: expected one of {', '.join(ELEMENTS)}")
     model = assemble_model([part], material)
@@ -106,15 +107,11 @@ def _row(level, out, regions, cfg):
             "criterion": _criterion(cfg)}
 
 
-def virtual_test(level, material_vtu, landmarks, *, result, picture=None, threads=1, config=None, material=None):
+def virtual_test(level, material_vtu, landmarks, *, result, config, material, picture=None, threads=1):
     """Build and solve the level's compression model (its ``material.vtu`` binned as
     ``fe_standard`` bins it, its regions from the ``landmarks``); write ``result`` (JSON,
-    one table row) and ``picture``."""
-    from vertebraflow.fe import export as fe
-    from vertebraflow.fe.material import read_material_vtu
-    from vertebraflow.io.control_points import read_points
-
-    cfg = {**DEFAULTS, **(config or {})}
+    one table row) and ``picture``. ``config`` is config ``virtual_test``, ``material`` config ``material``."""
+    cfg = config
     nodes, tets, mat = read_material_vtu(material_vtu)
     part = fe.FEPart(level, nodes, tets, mat["modulus_mpa"], mat["density_g_cm3"])
     with tempfile.TemporaryDirectory(dir=Path(result).parent) as tmp:
@@ -134,14 +131,11 @@ def virtual_test(level, material_vtu, landmarks, *, result, picture=None, thread
 
 
 def virtual_test_subject(subject, levels, vertebrae_dir, standard_materials, control_points, *, table,
-                         material=None, threads=1, config=None):
+                         material, config, threads=1):
     """Each personalised vertebra of a subject tested alone as a standard level is (its
-    standard model's materials, its own end plates and axes): one row per level in ``table``."""
-    from vertebraflow.spine.model import sorted_levels
-    from vertebraflow.io.points_table import read_subject_points
-    from vertebraflow.stages.export import subject_part
-
-    cfg, mcfg = {**DEFAULTS, **(config or {})}, material or {}
+    standard model's materials, its own end plates and axes): one row per level in ``table``.
+    ``config`` is config ``virtual_test``, ``material`` config ``material``."""
+    cfg, mcfg = config, material
     rows = []
     with tempfile.TemporaryDirectory(dir=Path(table).parent) as tmp:
         for level in sorted_levels(levels):
@@ -158,9 +152,6 @@ def virtual_test_subject(subject, levels, vertebrae_dir, standard_materials, con
 
 def strain_picture(level, nodes, tets, emin, row, path):
     """The surface coloured by its elements' minimum principal strain."""
-    from vertebraflow.fe.regions import boundary_element_faces, face_triangles
-    from vertebraflow.views.strain import render_strain
-
     elements, opposite = boundary_element_faces(tets)
     lo = float(np.percentile(emin, 1))
     render_strain(nodes, face_triangles(tets, elements, opposite), emin[elements], path,

@@ -11,6 +11,8 @@ import csv
 import math
 from pathlib import Path
 
+from vertebraflow.io import atomic_output
+
 #: the per-subject outputs ``cohort.outputs`` chooses from
 OUTPUTS = ("tables", "meshes", "spine", "picture", "fe", "viewer")
 #: outputs that need the subject's own ``personalise`` job (meshes, spine and picture come together)
@@ -74,8 +76,6 @@ def prune_failed(path, subjects, levels):
     A run with nothing to do calls no hook, so the table would otherwise keep rows of
     subjects since removed from the sheet. Written atomically; a missing file is left so.
     """
-    from vertebraflow.io import atomic_output
-
     path = Path(path)
     if not path.is_file():
         return

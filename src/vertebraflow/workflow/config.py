@@ -14,9 +14,14 @@ string spells one (strings stay strings where the schema wants a string, so a fi
 ``1e9`` is not turned into a number). It then refuses every number that is not finite
 (NaN, inf: JSON Schema's ``minimum``/``maximum`` let NaN through) naming the key, so a
 dry run refuses it before any job. Bounds and types are left to the schema.
+
+The schema is the one place of every default: :func:`fill_defaults` fills a config with
+them as Snakemake's ``validate`` does, so code outside the workflow (tests, benchmarks)
+calls the stages with the workflow's values (:func:`schema_defaults`).
 """
 from __future__ import annotations
 
+import copy
 import math
 import re
 from pathlib import Path
@@ -27,6 +32,8 @@ TRUE, FALSE = {"true", "yes", "on"}, {"false", "no", "off"}
 NULL = {"null", "~", "none"}
 NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 NON_FINITE = re.compile(r"^[+-]?\.?(nan|inf|infinity)$", re.IGNORECASE)
+#: the workflow's config schema (workflow/schemas/config.schema.yaml of the repository)
+SCHEMA = Path(__file__).resolve().parents[3] / "workflow" / "schemas" / "config.schema.yaml"
 
 
 class ConfigError(ValueError):
@@ -46,6 +53,28 @@ def coerce_config(config, schema):
     if problems:
         raise ConfigError(f"config has {len(problems)} problem(s):\n  - " + "\n  - ".join(problems))
     return config
+
+
+def fill_defaults(config, schema=SCHEMA):
+    """Fill ``config`` in place with the ``schema``'s defaults (a dict, or its YAML file) and return it.
+
+    As ``snakemake.utils.validate(..., set_default=True)``: a missing key takes its
+    ``default``, then an object's own keys are filled inside it (an object's ``default: {}``
+    is what lets its children's defaults apply when the whole object is missing).
+    """
+    if not isinstance(schema, dict):
+        schema = yaml.safe_load(Path(schema).read_text())
+    for key, sub in schema.get("properties", {}).items():
+        if "default" in sub and key not in config:
+            config[key] = copy.deepcopy(sub["default"])
+        if isinstance(config.get(key), dict) and "properties" in sub:
+            fill_defaults(config[key], sub)
+    return config
+
+
+def schema_defaults(schema=SCHEMA):
+    """The config the schema's defaults alone make (what a run without a config file uses)."""
+    return fill_defaults({}, schema)
 
 
 def coerce_value(value, types):

@@ -13,7 +13,11 @@ import re
 from pathlib import Path
 
 import jsonschema
+import numpy as np
+import SimpleITK as sitk
 import yaml
+
+from vertebraflow.io.files import read_image
 
 
 CROP_NAMES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
@@ -223,11 +227,6 @@ def parse_crop_box(text):
 
 
 def _check_labels_present(rows):
-    import numpy as np
-    import SimpleITK as sitk
-
-    from vertebraflow.io.files import read_image
-
     problems, cache = [], {}
     for row in rows:
         lm = row.get("label_map")

@@ -1,0 +1,38 @@
+"""The ingest stage (rule group ingest): one DICOM series -> HU volume and its geometry."""
+from __future__ import annotations
+
+import logging
+import time
+
+from vertebraflow import io
+from vertebraflow.io import dicom_checks
+from vertebraflow.io.dicom import read_series
+
+log = logging.getLogger("vertebraflow")
+
+
+def ingest(folder, volume_path, geometry_path, *, resample_uneven_slices, correct_gantry_tilt, keep_series_description,
+           max_slice_mb, max_series_mb, series_uid=None, threads=1, memory_mb=None):
+    """DICOM series -> ``volume.nii.gz`` (HU) + ``geometry.json`` (no patient identifiers).
+
+    The keyword values are config ``ingest.*``: ``resample_uneven_slices`` /
+    ``correct_gantry_tilt`` repair a stack with uneven gaps / a gantry tilt instead of
+    refusing it (see ``vertebraflow.io.dicom``); ``threads`` processes decode compressed
+    slices. ``max_series_mb`` (None) bounds the HU volume by what ``memory_mb`` (the job's
+    declared memory) holds.
+    """
+    if max_series_mb is None:
+        max_series_mb = dicom_checks.series_limit_mb(memory_mb) if memory_mb else dicom_checks.DEFAULT_MAX_SERIES_MB
+    t0 = time.perf_counter()
+    image, geometry = read_series(folder, series_uid=series_uid, resample_uneven=bool(resample_uneven_slices),
+                                  workers=int(threads), correct_tilt=bool(correct_gantry_tilt),
+                                  max_slice_mb=float(max_slice_mb), max_series_mb=float(max_series_mb),
+                                  keep_description=bool(keep_series_description))
+    geometry["seconds"] = time.perf_counter() - t0
+    try:
+        with io.all_or_none(volume_path, geometry_path):
+            io.write_image(image, volume_path)
+            io.write_json(geometry, geometry_path)
+    except OSError as exc:
+        raise OSError(exc.errno, f"ingest: {exc.strerror}") from exc
+    log.info("ingested %d slices %s from %s", geometry["slice_count"], geometry["size"], folder)
