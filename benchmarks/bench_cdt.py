@@ -35,7 +35,8 @@ from vertebraflow import io
 
 from vertebraflow.geometry import mesh
 
-from vertebraflow import stages
+from vertebraflow.stages import segment, standard
+from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
 from vertebraflow.meshing.marching_cubes import mask_voxel_volume  # noqa: E402
 
@@ -67,13 +68,14 @@ def make_masks(work, level, row, grid_mm, volumes):
         return mask, mc
     d.mkdir(parents=True, exist_ok=True)
     label_map = row.get("label_map")
-    stages.make_roi(volumes / level / "volume.nii.gz", d / "roi.nii.gz", label_map=label_map,
-                    label=row.get("label"), crop_mm=row.get("crop_mm"))
-    stages.segment(d / "roi.nii.gz", d / "mask_binary.nii.gz", d / "mask_multilevel.nii.gz", mask,
-                   d / "segmentation.tsv", d / "segmentation.json", level, label_map=label_map,
-                   label=row.get("label"), crop_mm=row.get("crop_mm"), seed_mm=row.get("seed_mm"),
-                   resample_mm=grid_mm)
-    stages.marching_cubes(mask, mc, d / "mc.json")
+    cfg = schema_defaults()
+    segment.make_roi(volumes / level / "volume.nii.gz", d / "roi.nii.gz", label_map=label_map,
+                     label=row.get("label"), crop_mm=row.get("crop_mm"), **cfg["roi"])
+    segment.segment(d / "roi.nii.gz", d / "mask_binary.nii.gz", d / "mask_multilevel.nii.gz", mask,
+                    d / "segmentation.tsv", d / "segmentation.json", level, label_map=label_map,
+                    label=row.get("label"), crop_mm=row.get("crop_mm"), seed_mm=row.get("seed_mm"),
+                    resample_mm=grid_mm, **{k: v for k, v in cfg["segmentation"].items() if k != "prior"})
+    standard.marching_cubes(mask, mc, d / "mc.json", **cfg["marching_cubes"], strict=cfg["segmentation"]["strict"])
     return mask, mc
 
 

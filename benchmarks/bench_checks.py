@@ -22,7 +22,8 @@ sys.path.insert(0, str(REPO / "tools"))
 from make_cohort import cohort_points  # noqa: E402
 from vertebraflow.geometry import mesh  # noqa: E402
 from vertebraflow.stages.cohort import STEPS, personalise_one  # noqa: E402
-from vertebraflow.stages.subject import read_standards  # noqa: E402
+from vertebraflow.stages.personalise import read_standards  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
 
 LEVELS = ["L1", "L2", "L3", "L4", "L5"]
 
@@ -49,7 +50,7 @@ def main():
                   "decimated": std / lv / "decimated.ply", "tets": std / lv / "cdt.vtu"} for lv in LEVELS}
     standards = read_standards(LEVELS, paths)
     subjects = cohort_points(std, LEVELS, a.subjects + 1, seed=1, implausible=a.implausible)
-    kriging = {"drift": "constant", "kernel": "linear", "nugget": 0.0, "prealign": "rigid"}
+    kriging = schema_defaults()["kriging"]
     first = next(iter(subjects))
     personalise_one(first, LEVELS, standards, subjects.pop(first), kriging)      # warm caches, imports
     selfint = [0.0]

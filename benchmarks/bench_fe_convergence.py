@@ -49,6 +49,7 @@ from vertebraflow.geometry.tets import orient_tets, tet_volumes  # noqa: E402
 from vertebraflow.io.control_points import read_points  # noqa: E402
 from vertebraflow.meshing.tetmesh import tetrahedralize  # noqa: E402
 from vertebraflow.stages.virtual_test import solve_compression  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
 
 COLUMNS = ["experiment", "level", "element_type", "solver", "elements", "nodes", "stiffness_n_per_mm",
            "strength_n", "relative_to_c3d10", "relative_to_extrapolated", "mesh_seconds", "solve_seconds",
@@ -113,7 +114,7 @@ def solve(model, level, reg, threads, workdir, solver=None, keep=False):
     compression.write_compression(model, level, axis, inp=inp, solver=solver)
     if not keep:
         out, _, _ = solve_compression(inp, level, axis, 0.1, reg["summary"]["height_mm"], threads=threads,
-                                      workdir=workdir)
+                                      workdir=workdir, cfg=schema_defaults()["virtual_test"])
         return out, None
     run = calculix.run(inp, threads=threads)
     force = calculix.total_forces(run["dat"])[f"{level}_ENDPLATE_SUPERIOR".upper()]

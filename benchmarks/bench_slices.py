@@ -57,11 +57,12 @@ import json, sys, time
 t_start = time.monotonic()
 print("%s", file=sys.stderr, flush=True)
 spec = json.loads(sys.argv[1])
-from vertebraflow import stages
+import importlib
+stage = importlib.import_module("vertebraflow.stages." + spec["module"])
 from vertebraflow.workflow.logs import rule_logging
 kwargs = spec["kwargs"]
 with rule_logging(spec["log"]):
-    getattr(stages, spec["function"])(*spec["args"], **kwargs)
+    getattr(stage, spec["function"])(*spec["args"], **kwargs)
 with open(spec["report"], "w") as fh:
     json.dump({"start": t_start}, fh)
 """ % MARKER
@@ -132,18 +133,16 @@ def stage_jobs(row, cfg, dicom, out):
     seg = cfg["segmentation"]
     return [
         ("ingest", "ingest", [str(dicom), o["volume.nii.gz"], o["geometry.json"]],
-         {"series_uid": row.get("series_uid"),
-          "resample_uneven_slices": cfg.get("ingest", {}).get("resample_uneven_slices", False),
-          "threads": 2}),  # as the ingest rule (threads: 2)
+         {"series_uid": row.get("series_uid"), **cfg["ingest"], "threads": 2}),  # as the ingest rule (threads: 2)
         ("roi", "make_roi", [o["volume.nii.gz"], o["roi.nii.gz"]],
          {"label_map": row.get("label_map"), "label": row.get("label"), "crop_mm": row.get("crop_mm"),
           "margin_mm": cfg["roi"]["margin_mm"]}),
         ("segment", "segment", [o["roi.nii.gz"], *seg_out.values()],
          {"level": row["level"], "label_map": row.get("label_map"), "label": row.get("label"),
           "resample_mm": cfg["resample_mm"], "levels": seg["levels"], "bone_classes": seg["bone_classes"],
-          "label_dilation_mm": seg["label_dilation_mm"]}),
+          "label_dilation_mm": seg["label_dilation_mm"], "strict": seg["strict"]}),
         ("marching_cubes", "marching_cubes", [o["mask.nii.gz"], o["mc.ply"], o["mc.json"]],
-         {**cfg["marching_cubes"], "threads": 2}),
+         {**cfg["marching_cubes"], "strict": seg["strict"], "threads": 2}),
         ("cdt", "cdt", [o["mask.nii.gz"], o["cdt.vtu"], o["cdt_surface.ply"], o["cdt.json"]],
          dict(cfg["cdt"])),
         ("decimate", "decimate", [o["mc.ply"], o["decimated.ply"], o["decimated.json"]],
@@ -153,7 +152,8 @@ def stage_jobs(row, cfg, dicom, out):
 
 def run_job(name, function, args, kwargs, out):
     """One stage in a fresh interpreter; wall s, start-up + import s, work s, peak RSS MiB of that process."""
-    spec = {"function": function, "args": args, "kwargs": kwargs,
+    module = {"ingest": "ingest", "make_roi": "segment", "segment": "segment"}.get(function, "standard")
+    spec = {"module": module, "function": function, "args": args, "kwargs": kwargs,
             "log": str(out / f"{name}.log"), "report": str(out / f"{name}.timing.json")}
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-X", "importtime", "-c", CHILD, json.dumps(spec)], cwd=REPO,
@@ -253,10 +253,11 @@ def main():
     import pandas as pd
 
     sys.path.insert(0, str(REPO / "src"))
+    from vertebraflow.workflow.config import fill_defaults
     from vertebraflow.workflow.sheets import load_vertebrae
 
     os.chdir(REPO)
-    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    cfg = fill_defaults(yaml.safe_load((REPO / "config" / "config.yaml").read_text()))
     row = load_vertebrae(REPO / cfg["vertebrae"], REPO / "workflow" / "schemas" / "vertebrae.schema.yaml")[LEVEL]
     row = {k: v for k, v in row.items() if not k.startswith("_")}
     print(f"# {os.cpu_count()} cores, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} at start; "

@@ -24,7 +24,8 @@ sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow import io  # noqa: E402
 
-from vertebraflow import stages
+from vertebraflow.stages import ingest, segment, standard
+from vertebraflow.workflow.config import fill_defaults  # noqa: E402
 from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
 
 
@@ -36,20 +37,22 @@ def run_once(row, cfg, out):
                                  "segmentation.tsv", "segmentation.json")]
     seg_cfg = cfg["segmentation"]
     steps = [
-        ("ingest", lambda: stages.ingest(row["dicom"], p["volume.nii.gz"], p["geometry.json"], threads=2)),
-        ("roi", lambda: stages.make_roi(p["volume.nii.gz"], p["roi.nii.gz"], label_map=row.get("label_map"),
+        ("ingest", lambda: ingest.ingest(row["dicom"], p["volume.nii.gz"], p["geometry.json"], threads=2,
+                                                 **cfg["ingest"])),
+        ("roi", lambda: segment.make_roi(p["volume.nii.gz"], p["roi.nii.gz"], label_map=row.get("label_map"),
                                         label=row.get("label"), crop_mm=row.get("crop_mm"),
                                         margin_mm=cfg["roi"]["margin_mm"])),
-        ("segment", lambda: stages.segment(p["roi.nii.gz"], *seg_out, row["level"], label_map=row.get("label_map"),
+        ("segment", lambda: segment.segment(p["roi.nii.gz"], *seg_out, row["level"], label_map=row.get("label_map"),
                                            label=row.get("label"), crop_mm=row.get("crop_mm"),
                                            seed_mm=row.get("seed_mm"), resample_mm=cfg["resample_mm"],
                                            levels=seg_cfg["levels"],
                                            bone_classes=seg_cfg["bone_classes"],
-                                           label_dilation_mm=seg_cfg["label_dilation_mm"])),
-        ("marching_cubes", lambda: stages.marching_cubes(seg_out[2], p["mc.ply"], p["mc.json"],
-                                                         **cfg["marching_cubes"], threads=2)),
-        ("cdt", lambda: stages.cdt(seg_out[2], p["cdt.vtu"], p["cdt_surface.ply"], p["cdt.json"], **cfg["cdt"])),
-        ("decimate", lambda: stages.decimate(p["mc.ply"], p["decimated.ply"], p["decimated.json"],
+                                           label_dilation_mm=seg_cfg["label_dilation_mm"],
+                                           strict=seg_cfg["strict"])),
+        ("marching_cubes", lambda: standard.marching_cubes(seg_out[2], p["mc.ply"], p["mc.json"],
+                                                         **cfg["marching_cubes"], strict=seg_cfg["strict"], threads=2)),
+        ("cdt", lambda: standard.cdt(seg_out[2], p["cdt.vtu"], p["cdt_surface.ply"], p["cdt.json"], **cfg["cdt"])),
+        ("decimate", lambda: standard.decimate(p["mc.ply"], p["decimated.ply"], p["decimated.json"],
                                              **cfg["decimate"])),
     ]
     times = {}
@@ -73,7 +76,7 @@ def main():
     import os
 
     os.chdir(REPO)
-    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    cfg = fill_defaults(yaml.safe_load((REPO / "config" / "config.yaml").read_text()))
     rows = load_vertebrae(REPO / cfg["vertebrae"], REPO / "workflow" / "schemas" / "vertebrae.schema.yaml")
     print(f"# machine: {os.cpu_count()} cores; resample_mm={cfg['resample_mm']}; median of {args.repeat} runs")
     header = ["level", "slices", "size", "ingest", "roi", "segment", "marching_cubes", "cdt", "decimate", "total",

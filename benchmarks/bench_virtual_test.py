@@ -49,6 +49,7 @@ from vertebraflow.fe import compression, export as fe, regions  # noqa: E402
 from vertebraflow.fe.material import MaterialLaw, map_material, read_material_vtu  # noqa: E402
 from vertebraflow.io.control_points import read_points  # noqa: E402
 from vertebraflow.stages.virtual_test import solve_compression  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
 
 COLUMNS = ["experiment", "level", "element_type", "elements", "stiffness_n_per_mm", "strength_n",
            "strength_1pct_n", "strength_5pct_n", "apparent_modulus_mpa", "relative_to_default", "expected_ratio",
@@ -73,7 +74,7 @@ def solve(model, level, axis, height, threads, workdir):
     inp = Path(workdir) / f"{level}_compression.inp"
     compression.write_compression(model, level, axis, inp=inp)
     out, _, _ = solve_compression(inp, level, axis, 0.1, height, threads=threads, workdir=workdir,
-                                  fractions=(0.01, 0.05))
+                                  fractions=(0.01, 0.05), cfg=schema_defaults()["virtual_test"])
     out["total_seconds"] = time.perf_counter() - t0
     out["superior_nodes"] = len(model.node_sets[f"{level}_endplate_superior"])
     out["inferior_nodes"] = len(model.node_sets[f"{level}_endplate_inferior"])

@@ -12,8 +12,10 @@ from vertebraflow import io
 from vertebraflow.io.control_points import read_points
 from vertebraflow.io.points_table import (PointsTableError, is_points_table, load_points_table,
                                           read_subject_points)
-from vertebraflow.stages import cohort_tables, personalise_batch, personalise_subject
-from vertebraflow.stages.subject import DEFORMATION_COLUMNS, personalise_vertebrae, read_standards
+from vertebraflow.personalisation.personalise import personalise_vertebrae
+from vertebraflow.stages.cohort import cohort_tables, personalise_batch
+from vertebraflow.stages.personalise import DEFORMATION_COLUMNS, personalise_subject, read_standards
+from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.workflow import cohort
 from vertebraflow.workflow.failures import summarise_failures
 
@@ -117,7 +119,7 @@ def test_batch_equals_alone_and_a_failing_subject_does_not_stop_it(boxes):
     table = points_table(tmp / "points.tsv", subjects)
     sources = {s: {"L1": str(table), "L2": str(table)} for s in ["A", "bad", "B"]}
     out = {k: tmp / "batch" / f"{k}.tsv" for k in ("status", "deformation", "indices")}
-    personalise_batch(sources, standard, **out)
+    personalise_batch(sources, standard, **out, **schema_defaults()["kriging"])
     status = pd.read_csv(out["status"], sep="\t", keep_default_na=False)
     assert list(status["subject"]) == ["A", "bad", "B"]
     assert list(status["status"]) == ["ok", "failed", "ok"]
@@ -128,7 +130,8 @@ def test_batch_equals_alone_and_a_failing_subject_does_not_stop_it(boxes):
     for s in ["A", "B"]:
         o = outputs(tmp / "alone" / s)
         personalise_subject(s, ["L1", "L2"], standard, sources[s], vertebrae=o.vertebrae,
-                            deformation=o.deformation, vtm=o.vtm, ply=o.ply, png=o.png, indices=o.indices)
+                            deformation=o.deformation, vtm=o.vtm, ply=o.ply, png=o.png, indices=o.indices,
+                            **schema_defaults()["kriging"])
         alone = pd.read_csv(o.deformation, sep="\t", keep_default_na=False)
         mine = batch_rows[batch_rows["subject"] == s].reset_index(drop=True)
         keep = [c for c in alone.columns if not c.endswith("_seconds")]
@@ -141,9 +144,11 @@ def test_batch_equals_alone_and_a_failing_subject_does_not_stop_it(boxes):
     # in memory the moved meshes of a subject are bitwise those of the subject alone, after other subjects
     standards = read_standards(["L1", "L2"], standard)
     finals = {lv: read_subject_points(table, "B", lv) for lv in ["L1", "L2"]}
-    personalise_vertebrae("A", ["L1", "L2"], standards, {lv: read_subject_points(table, "A", lv) for lv in finals})
-    after, _, _ = personalise_vertebrae("B", ["L1", "L2"], standards, finals)
-    first, _, _ = personalise_vertebrae("B", ["L1", "L2"], read_standards(["L1", "L2"], standard), finals)
+    personalise_vertebrae("A", ["L1", "L2"], standards, {lv: read_subject_points(table, "A", lv) for lv in finals},
+                          **schema_defaults()["kriging"])
+    after, _, _ = personalise_vertebrae("B", ["L1", "L2"], standards, finals, **schema_defaults()["kriging"])
+    first, _, _ = personalise_vertebrae("B", ["L1", "L2"], read_standards(["L1", "L2"], standard), finals,
+                                    **schema_defaults()["kriging"])
     for lv in finals:
         for part in ("surface", "decimated", "tets"):
             assert after[lv][part][0].tobytes() == first[lv][part][0].tobytes()
@@ -158,7 +163,8 @@ def test_cohort_tables_join_batches_in_subject_order_without_timings(boxes):
     parts = {}
     for batch, members in {"b0000": ["B", "bad"], "b0001": ["A"]}.items():
         parts[batch] = {k: tmp / batch / f"{k}.tsv" for k in ("status", "deformation", "indices")}
-        personalise_batch({s: {"L1": str(table), "L2": str(table)} for s in members}, standard, **parts[batch])
+        personalise_batch({s: {"L1": str(table), "L2": str(table)} for s in members}, standard, **parts[batch],
+                          **schema_defaults()["kriging"])
     out = {k: tmp / "tables" / f"{k}.tsv" for k in ("status", "deformation", "indices")}
     cohort_tables(*[[p[k] for p in parts.values()] for k in ("status", "deformation", "indices")], **out)
     deformation = pd.read_csv(out["deformation"], sep="\t")
@@ -291,13 +297,14 @@ def test_a_batched_lean_cohort_isolates_failures_and_reruns_only_what_changed(co
 
 def test_timing_columns_end_in_seconds_and_stay_out_of_the_cohort_table(boxes):
     """README: two runs give the same tables except the `*_seconds` columns."""
-    from vertebraflow.stages.subject import COHORT_DEFORMATION_COLUMNS, DEFORMATION_COLUMNS
+    from vertebraflow.stages.personalise import COHORT_DEFORMATION_COLUMNS, DEFORMATION_COLUMNS
 
     standard, subjects, tmp = boxes
     table = points_table(tmp / "points.tsv", {"A": subjects["A"]})
     o = outputs(tmp / "A")
     personalise_subject("A", ["L1", "L2"], standard, {"L1": str(table), "L2": str(table)}, vertebrae=o.vertebrae,
-                        deformation=o.deformation, vtm=o.vtm, ply=o.ply, png=o.png, indices=o.indices)
+                        deformation=o.deformation, vtm=o.vtm, ply=o.ply, png=o.png, indices=o.indices,
+                        **schema_defaults()["kriging"])
     columns = list(pd.read_csv(o.deformation, sep="\t").columns)
     assert "kriging_seconds" in columns and "seconds" not in columns
     assert [c for c in DEFORMATION_COLUMNS if "second" in c] == ["kriging_seconds"]
@@ -365,16 +372,18 @@ def test_batch_files_of_a_subject_that_now_fails_are_removed(boxes):
     sources = {s: {"L1": str(table), "L2": str(table)} for s in ("A", "B")}
     out = {k: tmp / "batch" / f"{k}.tsv" for k in ("status", "deformation", "indices")}
     root = tmp / "subjects"
-    files = SubjectFiles(root, ["meshes", "spine"])
-    personalise_batch(sources, standard, **out, files=files, manifest=tmp / "batch" / "files.tsv")
+    files = SubjectFiles(root, ["meshes", "spine"], schema_defaults()["fe"]["formats"])
+    personalise_batch(sources, standard, **out, files=files, manifest=tmp / "batch" / "files.tsv",
+                      **schema_defaults()["kriging"])
     manifest = pd.read_csv(tmp / "batch" / "files.tsv", sep="\t")
     assert set(manifest["subject"]) == {"A", "B"} and (root / "A" / "vertebrae" / "L2.vtu").is_file()
     assert {Path(p).name for p in manifest["path"]} >= {"L1.ply", "L2_decimated.ply", "spine.vtm", "spine.ply",
                                                         "deformation.tsv", "indices.json"}
     assert not (root / "A" / "spine.png").exists()                 # picture not chosen
     points_table(tmp / "points.tsv", {"A": subjects["bad"], "B": subjects["B"]})
-    files = SubjectFiles(root, ["meshes", "spine"])
-    status = personalise_batch(sources, standard, **out, files=files, manifest=tmp / "batch" / "files.tsv")
+    files = SubjectFiles(root, ["meshes", "spine"], schema_defaults()["fe"]["formats"])
+    status = personalise_batch(sources, standard, **out, files=files, manifest=tmp / "batch" / "files.tsv",
+                      **schema_defaults()["kriging"])
     assert [r["status"] for r in status] == ["failed", "ok"]
     assert not (root / "A").exists() or not any(p.is_file() for p in (root / "A").rglob("*"))
     assert set(pd.read_csv(tmp / "batch" / "files.tsv", sep="\t")["subject"]) == {"B"}

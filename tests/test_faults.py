@@ -23,7 +23,8 @@ import psutil
 
 from vertebraflow import io
 
-from vertebraflow import stages
+from vertebraflow.stages.ingest import ingest
+from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.workflow.failures import summarise_failures
 
 from conftest import LUMBAR_DICOM, REPO, make_workdir, no_subjects, snakemake
@@ -191,7 +192,7 @@ def test_sigkill_mid_cdt_then_rerun_redoes_only_the_unfinished(cohort, tmp_path)
 @pytest.mark.slow
 def test_volume_is_bitwise_reproducible(cohort, tmp_path):
     ref, _ = cohort
-    stages.ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json")
+    ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json", **schema_defaults()["ingest"])
     assert (tmp_path / "volume.nii.gz").read_bytes() == (ref / "results/standard/L3/volume.nii.gz").read_bytes()
     a, b = io.read_json(tmp_path / "geometry.json"), io.read_json(ref / "results/standard/L3/geometry.json")
     a.pop("seconds"), b.pop("seconds")  # the only run-dependent field
@@ -218,7 +219,7 @@ def tiny_fs(tmp_path):
 def test_disk_full_gives_clear_error_and_no_output(tiny_fs):
     out = tiny_fs / "L3"
     with pytest.raises(OSError, match=r"ingest: cannot write .*/L3/volume.nii.gz") as err:
-        stages.ingest(LUMBAR_DICOM, out / "volume.nii.gz", out / "geometry.json")
+        ingest(LUMBAR_DICOM, out / "volume.nii.gz", out / "geometry.json", **schema_defaults()["ingest"])
     assert err.value.errno in (errno.ENOSPC, errno.EIO)
     assert list(out.iterdir()) == []  # neither a truncated volume nor a temp file
 
@@ -227,7 +228,8 @@ def test_read_only_results_gives_clear_error_and_no_output(tiny_fs):
     (tiny_fs / "L3").mkdir()
     subprocess.run(["mount", "-o", "remount,ro", str(tiny_fs)], check=True)
     with pytest.raises(OSError, match=r"ingest: cannot write .*/L3/volume.nii.gz: Read-only file system") as err:
-        stages.ingest(LUMBAR_DICOM, tiny_fs / "L3" / "volume.nii.gz", tiny_fs / "L3" / "geometry.json")
+        ingest(LUMBAR_DICOM, tiny_fs / "L3" / "volume.nii.gz", tiny_fs / "L3" / "geometry.json",
+               **schema_defaults()["ingest"])
     assert err.value.errno == errno.EROFS
     assert list((tiny_fs / "L3").iterdir()) == []
 
@@ -239,7 +241,7 @@ def test_geometry_write_failure_leaves_neither_output(tmp_path, monkeypatch):
 
     monkeypatch.setattr(io, "write_json", full)
     with pytest.raises(OSError, match=r"cannot write .*geometry.json: No space left on device"):
-        stages.ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json")
+        ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json", **schema_defaults()["ingest"])
     assert list(tmp_path.iterdir()) == []
 
 

@@ -17,7 +17,8 @@ import SimpleITK as sitk
 
 from vertebraflow import io
 
-from vertebraflow import stages
+from vertebraflow.stages.ingest import ingest
+from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.io.dicom import DicomError, read_series
 
 from conftest import LUMBAR_DICOM, copy_slices, edit_dicom as edit
@@ -122,14 +123,16 @@ def test_stack_not_on_one_line_is_refused_even_with_correction(tmp_path):
 
 def test_correction_recorded_in_geometry_json(tmp_path):
     folder, _ = tilted(tmp_path / "tilted", names=NAMES[:8])
-    stages.ingest(folder, tmp_path / "volume.nii.gz", tmp_path / "geometry.json", correct_gantry_tilt=True)
+    ingest(folder, tmp_path / "volume.nii.gz", tmp_path / "geometry.json",
+           **(schema_defaults()["ingest"] | {"correct_gantry_tilt": True}))
     geometry = io.read_json(tmp_path / "geometry.json")
     assert geometry["gantry_tilt_corrected"] is True
     assert geometry["gantry_tilt_correction"]["tilt_deg"] == pytest.approx(TILT, abs=1e-3)
     volume = io.read_image(tmp_path / "volume.nii.gz")
     assert list(volume.GetSize()) == geometry["size"] and geometry["size"][1] == 101 + math.ceil(7 / 3)
     plain = tmp_path / "plain"
-    stages.ingest(copy_slices(LUMBAR_DICOM, tmp_path / "flat", NAMES[:8]), plain / "v.nii.gz", plain / "g.json")
+    ingest(copy_slices(LUMBAR_DICOM, tmp_path / "flat", NAMES[:8]), plain / "v.nii.gz", plain / "g.json",
+           **schema_defaults()["ingest"])
     flat = io.read_json(plain / "g.json")
     assert flat["gantry_tilt_corrected"] is False and flat["gantry_tilt_deg"] == 0.0
     assert "gantry_tilt_correction" not in flat

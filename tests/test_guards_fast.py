@@ -18,7 +18,9 @@ from vertebraflow.geometry.mesh import enclosed, vertex_normals
 from vertebraflow.io.control_points import read_points
 from vertebraflow.personalisation.guards import interpenetration_depth, warnings_for
 from vertebraflow.personalisation.surface_distance import TriangleSurface
-from vertebraflow.stages.subject import personalise_vertebrae, read_standards
+from vertebraflow.personalisation.personalise import personalise_vertebrae
+from vertebraflow.stages.personalise import read_standards
+from vertebraflow.workflow.config import schema_defaults
 
 # real standard models: the session's full run, unless VERTEBRAFLOW_STANDARD_FROM names a finished one
 pytestmark = pytest.mark.slow
@@ -100,7 +102,7 @@ def test_bundled_and_implausible_subjects_get_the_same_flags_and_warnings(standa
     flagged = set()
     for subject, finals in cohort(std_dir).items():
         levels = list(finals)
-        moved, rows, _ = personalise_vertebrae(subject, levels, std, finals)
+        moved, rows, _ = personalise_vertebrae(subject, levels, std, finals, **schema_defaults()["kriging"])
         ref = reference_rows(moved, rows)
         for lv in levels:
             assert rows[lv]["interpenetration_mm"] == ref[lv]["interpenetration_mm"], (subject, lv)

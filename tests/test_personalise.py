@@ -10,7 +10,8 @@ from scipy.spatial import Delaunay
 
 from vertebraflow import io
 
-from vertebraflow import stages
+from vertebraflow.stages.personalise import personalise_subject
+from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.personalisation.kriging import ControlPointError
 from vertebraflow.io.control_points import read_points, write_csv
 from vertebraflow.spine.model import read_multiblock
@@ -96,7 +97,8 @@ def subject(tmp_path):
 def test_every_level_moves_by_the_field_and_the_spine_is_stacked(subject):
     standard, final, maps, tmp = subject
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L2", "L1"], standard, final, **vars(out), drift="linear", prealign="none")
+    personalise_subject("s1", ["L2", "L1"], standard, final, **vars(out),
+                        **(schema_defaults()["kriging"] | {"drift": "linear", "prealign": "none"}))
     for lv in ("L1", "L2"):
         v0, f0 = io.read_ply(standard[lv]["surface"])
         v1, f1 = io.read_ply(out.vertebrae / f"{lv}.ply")
@@ -127,16 +129,16 @@ def test_a_bad_level_fails_the_subject_naming_the_file_and_leaves_nothing(subjec
     final["L2"].write_text("\n".join(rows) + "\n")
     out = outputs(tmp / "results" / "s1")
     with pytest.raises(ControlPointError, match="L2.csv"):
-        stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
+        personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out), **schema_defaults()["kriging"])
     assert not (tmp / "results" / "s1").exists() or not any((tmp / "results" / "s1").iterdir())
 
 
 def test_rerun_replaces_the_vertebrae_folder_whole(subject):
     standard, final, _, tmp = subject
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
+    personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out), **schema_defaults()["kriging"])
     (out.vertebrae / "stale.ply").write_text("left over")
-    stages.personalise_subject("s1", ["L1"], {"L1": standard["L1"]}, {"L1": final["L1"]}, **vars(out))
+    personalise_subject("s1", ["L1"], {"L1": standard["L1"]}, {"L1": final["L1"]}, **vars(out), **schema_defaults()["kriging"])
     assert sorted(p.name for p in out.vertebrae.iterdir()) == ["L1.ply", "L1.vtu", "L1_decimated.ply"]
     assert not list(out.vertebrae.parent.glob(".vertebrae.*"))  # no temporary folder left
 
@@ -175,7 +177,7 @@ def test_implausible_deformations_are_warned_about_not_refused(subject):
     _rewrite(final["L1"], lambda n, p: p * [1.8, 1.0, 1.0])
     _rewrite(final["L2"], lambda n, p: p + [0.0, 0.0, 8.0])
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
+    personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out), **schema_defaults()["kriging"])
     t = pd.read_csv(out.deformation, sep="\t").set_index("level")
     assert t.loc["L1", "stretch_max"] > 1.25 and t.loc["L2", "stretch_max"] < 1.25
     assert "principal stretch" in t.loc["L1", "warnings"] and "volume ratio" in t.loc["L1", "warnings"]
@@ -191,7 +193,7 @@ def test_an_inverted_tet_is_warned_about(subject):
     a, b = pts["left_pedicle_superior"].copy(), pts["left_pedicle_inferior"].copy()
     _rewrite(final["L2"], lambda n, p: b if n == "left_pedicle_superior" else a if n == "left_pedicle_inferior" else p)
     out = outputs(tmp / "results" / "s1")
-    stages.personalise_subject("s1", ["L2"], {"L2": standard["L2"]}, {"L2": final["L2"]}, **vars(out))
+    personalise_subject("s1", ["L2"], {"L2": standard["L2"]}, {"L2": final["L2"]}, **vars(out), **schema_defaults()["kriging"])
     t = pd.read_csv(out.deformation, sep="\t")
     assert t["inverted_tets"][0] > 0 and "inverted tet" in t["warnings"][0]
 
@@ -217,7 +219,7 @@ def test_degenerate_subject_points_are_refused_naming_file_and_row(subject, case
         needles = ["final points: all 6 points (rows 2-7) are coplanar"]
     out = outputs(tmp / "results" / "s1")
     with pytest.raises(ControlPointError) as err:
-        stages.personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out))
+        personalise_subject("s1", ["L1", "L2"], standard, final, **vars(out), **schema_defaults()["kriging"])
     msg = str(err.value)
     assert str(path) in msg, msg
     for needle in needles:

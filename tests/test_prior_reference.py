@@ -71,7 +71,7 @@ def test_same_scan_is_the_reference_lattice():
 @pytest.mark.parametrize("use", ["auto", "always"])
 def test_a_row_without_a_reference_level(tmp_path, use):
     """auto: the HU alone and the reason recorded; always: the row's job fails naming the setting."""
-    from vertebraflow.stages.standard import _shape_prior
+    from vertebraflow.stages.segment import _shape_prior
 
     volume = tmp_path / "volume.nii.gz"
     sitk.WriteImage(sitk.Image([8, 8, 8], sitk.sitkInt16), str(volume))

@@ -240,7 +240,7 @@ def test_truncated_json_names_the_file(tmp_path):
 def test_subject_table_columns_are_checked(tmp_path):
     """The cohort tables are joined from the batches' tables, each checked first."""
     from vertebraflow.stages.cohort import INDEX_COLUMNS, STATUS_COLUMNS, cohort_tables
-    from vertebraflow.stages.subject import DEFORMATION_COLUMNS
+    from vertebraflow.stages.personalise import DEFORMATION_COLUMNS
 
     status, indices = tmp_path / "status.tsv", tmp_path / "indices.tsv"
     io.write_rows_tsv([], STATUS_COLUMNS, status)

@@ -144,7 +144,8 @@ def test_a_mapped_model_unlike_bone_is_warned_about_naming_the_level(ball_in_bon
 
 
 def test_the_fe_stage_logs_the_warning(tmp_path, ball_in_bone, caplog):
-    from vertebraflow.stages import fe_standard
+    from vertebraflow.stages.export import fe_standard
+    from vertebraflow.workflow.config import schema_defaults
 
     nodes, tets, img = ball_in_bone
     io.write_vtu(tmp_path / "cdt.vtu", nodes, tets)
@@ -153,5 +154,7 @@ def test_the_fe_stage_logs_the_warning(tmp_path, ball_in_bone, caplog):
         fe_standard("L3", tmp_path / "cdt.vtu", tmp_path / "volume.nii.gz", tmp_path / "material.vtu",
                     inp=tmp_path / "L3.inp", msh=tmp_path / "L3.msh", feb=tmp_path / "L3.feb",
                     materials=tmp_path / "materials.tsv",
-                    material={"calibration": {"slope_g_cm3_per_hu": 0.0001, "intercept_g_cm3": -0.1}})
+                    material=schema_defaults()["material"] | {"calibration": {"slope_g_cm3_per_hu": 0.0001,
+                                                                              "intercept_g_cm3": -0.1}},
+                    displacement_mm=schema_defaults()["virtual_test"]["displacement_mm"])
     assert "material: L3: 100.0% of the elements are at the density floor" in caplog.text

@@ -10,7 +10,8 @@ import pytest
 
 from tests.test_fe_regions import tilted_prism
 from vertebraflow.fe import compression, export as fe, regions, strength
-from vertebraflow.stages.virtual_test import DEFAULTS, compression_model, solve_compression
+from vertebraflow.stages.virtual_test import compression_model, solve_compression
+from vertebraflow.workflow.config import schema_defaults
 
 CCX = shutil.which("ccx")
 needs_ccx = pytest.mark.skipif(CCX is None, reason="CalculiX (ccx) not installed: apt-get install calculix-ccx "
@@ -40,7 +41,7 @@ def test_tilted_prism_stiffness_is_e_a_over_h(tmp_path, quadratic):
     d = 0.05
     compression.write_compression(model, "L3", reg["frame"]["superior"], inp=inp, displacement_mm=d)
     out, _, emin = solve_compression(inp, "L3", reg["frame"]["superior"], d, reg["summary"]["height_mm"],
-                                     cfg={"critical_fraction": 0.02})
+                                     cfg=schema_defaults()["virtual_test"] | {"critical_fraction": 0.02})
     assert out["element_type"] == ("C3D10" if quadratic else "C3D4")
     assert out["stiffness_n_per_mm"] == pytest.approx(E_MPA * area / h, rel=1e-6)
     assert out["apparent_modulus_mpa"] == pytest.approx(E_MPA, rel=1e-6)
@@ -58,8 +59,8 @@ def test_compression_model_builds_the_configured_element(tmp_path, element):
     is refused by name."""
     nodes, tets, points, _, area, h = tilted_prism(tilt_deg=12.0)
     part = fe.FEPart("L3", nodes, tets, np.full(len(tets), E_MPA), np.full(len(tets), 1.0))
-    cfg = {**DEFAULTS, "element": element}
-    inp, reg = compression_model(part, points, cfg, {"poisson_ratio": 0.0}, tmp_path)
+    cfg = {**schema_defaults()["virtual_test"], "element": element}
+    inp, reg = compression_model(part, points, cfg, schema_defaults()["material"] | {"poisson_ratio": 0.0}, tmp_path)
     out, _, _ = solve_compression(inp, "L3", reg["frame"]["superior"], cfg["displacement_mm"],
                                   reg["summary"]["height_mm"], cfg=cfg)
     assert out["element_type"] == element
@@ -75,7 +76,8 @@ def test_poisson_effect_stiffens_the_fixed_ends(tmp_path):
     model, reg, area, h = prism_model(poisson=0.3)
     inp = tmp_path / "prism_compression.inp"
     compression.write_compression(model, "L3", reg["frame"]["superior"], inp=inp)
-    out, _, _ = solve_compression(inp, "L3", reg["frame"]["superior"], 0.1, reg["summary"]["height_mm"])
+    out, _, _ = solve_compression(inp, "L3", reg["frame"]["superior"], 0.1, reg["summary"]["height_mm"],
+                                  cfg=schema_defaults()["virtual_test"])
     assert 1.0 < out["stiffness_n_per_mm"] / (E_MPA * area / h) < 1.2
 
 
