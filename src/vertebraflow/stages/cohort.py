@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 import time
 
+import pandas as pd
+
 from vertebraflow import io
 from vertebraflow.io.points_table import read_subject_points
 from vertebraflow.personalisation.indices import spine_indices
@@ -118,8 +120,6 @@ def cohort_tables(status_tables, deformation_tables, indices_tables, *, status, 
 
     Rows are in subject order (as the per-subject tables were joined), whatever the batches.
     """
-    import pandas as pd  # here only: a batch job would pay its 0.6 s import without using it
-
     def joined(paths, columns):
         frames = [io.read_tsv(p, columns, dtype={"subject": str}, keep_default_na=False, na_values=[""])
                   for p in paths]
