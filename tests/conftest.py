@@ -1,7 +1,6 @@
 """Shared fixtures: paths of the bundled real CT and a one-time full workflow run."""
 from __future__ import annotations
 
-import functools
 import os
 import shutil
 import subprocess
@@ -9,18 +8,10 @@ import sys
 from pathlib import Path
 
 import pytest
-import yaml
+
+from vertebraflow.workflow.config import fill_defaults, schema_defaults
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def schema_material(material=None):
-    """The ``material`` config section as the workflow reads it: ``material`` with the schema's defaults."""
-    from snakemake.utils import validate
-
-    config = {"material": dict(material or {})}
-    validate(config, schema=str(REPO / "workflow" / "schemas" / "config.schema.yaml"))
-    return config["material"]
 DATA = REPO / "data"
 LUMBAR_DICOM = DATA / "ct" / "lumbar_ct_dicom"
 THORACIC_DICOM = DATA / "ct" / "thoracic_ct_dicom"
@@ -119,16 +110,16 @@ def workflow_run(tmp_path_factory):
     return wd
 
 
-@functools.cache
-def _config_schema():
-    return yaml.safe_load((REPO / "workflow" / "schemas" / "config.schema.yaml").read_text())
-
-
 def schema_default(*keys):
     """The config schema's default at a key path, e.g. ``schema_default("cdt", "edge_length_mm")``:
     the one place a configured value's default is written, for tests that call the
     algorithms directly with the workflow's values."""
-    node = _config_schema()
+    node = schema_defaults()
     for key in keys:
-        node = node["properties"][key]
-    return node["default"]
+        node = node[key]
+    return node
+
+
+def schema_material(material=None):
+    """The ``material`` config section as the workflow reads it: ``material`` with the schema's defaults."""
+    return fill_defaults({"material": dict(material or {})})["material"]

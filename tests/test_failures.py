@@ -29,12 +29,15 @@ from snakemake.logging import DefaultFormatter
 
 from vertebraflow import io
 
-from vertebraflow import stages
+from vertebraflow.stages.ingest import ingest
 from vertebraflow.workflow.failures import run_started, summarise_failures
 
-from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, make_workdir, no_subjects, snakemake
+from conftest import LUMBAR_DICOM, REPO, schema_default, THORACIC_DICOM, make_workdir, no_subjects, snakemake
 from test_dicom_faults import LUMBAR_UID, copy_slices
 from test_sheets import write_sheet
+
+#: The config's ingest values, as the workflow passes them.
+INGEST = schema_default("ingest")
 
 
 FMT = DefaultFormatter(show_failed_logs=True)
@@ -318,7 +321,7 @@ def test_sigkill_mid_cdt_then_rerun_redoes_only_the_unfinished(cohort, tmp_path)
 @pytest.mark.slow
 def test_volume_is_bitwise_reproducible(cohort, tmp_path):
     ref, _ = cohort
-    stages.ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json")
+    ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json", **INGEST)
     assert (tmp_path / "volume.nii.gz").read_bytes() == (ref / "results/standard/L3/volume.nii.gz").read_bytes()
     a, b = io.read_json(tmp_path / "geometry.json"), io.read_json(ref / "results/standard/L3/geometry.json")
     a.pop("seconds"), b.pop("seconds")  # the only run-dependent field
@@ -345,7 +348,7 @@ def tiny_fs(tmp_path):
 def test_disk_full_gives_clear_error_and_no_output(tiny_fs):
     out = tiny_fs / "L3"
     with pytest.raises(OSError, match=r"ingest: cannot write .*/L3/volume.nii.gz") as err:
-        stages.ingest(LUMBAR_DICOM, out / "volume.nii.gz", out / "geometry.json")
+        ingest(LUMBAR_DICOM, out / "volume.nii.gz", out / "geometry.json", **INGEST)
     assert err.value.errno in (errno.ENOSPC, errno.EIO)
     assert list(out.iterdir()) == []  # neither a truncated volume nor a temp file
 
@@ -354,7 +357,7 @@ def test_read_only_results_gives_clear_error_and_no_output(tiny_fs):
     (tiny_fs / "L3").mkdir()
     subprocess.run(["mount", "-o", "remount,ro", str(tiny_fs)], check=True)
     with pytest.raises(OSError, match=r"ingest: cannot write .*/L3/volume.nii.gz: Read-only file system") as err:
-        stages.ingest(LUMBAR_DICOM, tiny_fs / "L3" / "volume.nii.gz", tiny_fs / "L3" / "geometry.json")
+        ingest(LUMBAR_DICOM, tiny_fs / "L3" / "volume.nii.gz", tiny_fs / "L3" / "geometry.json", **INGEST)
     assert err.value.errno == errno.EROFS
     assert list((tiny_fs / "L3").iterdir()) == []
 
@@ -366,7 +369,7 @@ def test_geometry_write_failure_leaves_neither_output(tmp_path, monkeypatch):
 
     monkeypatch.setattr(io, "write_json", full)
     with pytest.raises(OSError, match=r"cannot write .*geometry.json: No space left on device"):
-        stages.ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json")
+        ingest(LUMBAR_DICOM, tmp_path / "volume.nii.gz", tmp_path / "geometry.json", **INGEST)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -59,19 +59,6 @@ LAZY = {
     "vtkmodules.vtkRenderingAnnotation": 41,     # only ever imported with vtkRenderingCore
 }
 
-#: Modules whose function-level imports other work in progress moves to the top.
-#: Temporary: empty it once that work has landed.
-PENDING = {
-    "vertebraflow.io.dicom", "vertebraflow.io.dicom_stack",
-    "vertebraflow.meshing.cdt", "vertebraflow.meshing.decimate", "vertebraflow.meshing.marching_cubes",
-    "vertebraflow.meshing.tetmesh",
-    "vertebraflow.personalisation.control_points",
-    "vertebraflow.spine.disc_shape", "vertebraflow.spine.discs",
-    "vertebraflow.stages.batch_files", "vertebraflow.stages.cohort", "vertebraflow.stages.export",
-    "vertebraflow.stages.standard", "vertebraflow.stages.subject", "vertebraflow.stages.tables",
-    "vertebraflow.stages.virtual_test",
-    "vertebraflow.workflow.cohort", "vertebraflow.workflow.sheets",
-}
 
 
 @dataclass(frozen=True)
@@ -203,11 +190,11 @@ def layer_violations(imports, package) -> list:
     return bad
 
 
-def lazy_violations(imports, package, lazy=LAZY, pending=frozenset()) -> list:
+def lazy_violations(imports, package, lazy=LAZY) -> list:
     """One message per import inside a function, unless of a ``lazy`` third-party module."""
     bad, seen = [], set()
     for imp in imports:
-        if not imp.in_function or imp.module in pending or (imp.module, imp.line) in seen:
+        if not imp.in_function or (imp.module, imp.line) in seen:
             continue
         seen.add((imp.module, imp.line))   # one message per statement
         if imp.target == package or imp.target.startswith(package + "."):
@@ -233,12 +220,8 @@ def test_every_import_goes_down_the_layers(imports):
 
 
 def test_imports_are_at_the_top_unless_measured_heavy(imports):
-    bad = lazy_violations(imports, "vertebraflow", pending=PENDING)
+    bad = lazy_violations(imports, "vertebraflow")
     assert not bad, "\n".join(bad)
-
-
-def test_pending_modules_exist(imports):
-    assert PENDING <= {i.module for i in imports}, PENDING - {i.module for i in imports}
 
 
 def _write(root, files):
@@ -280,4 +263,3 @@ def test_the_checks_find_a_cycle_an_upward_import_and_a_lazy_one(tmp_path):
         "pkg.stages.s (line 5) imports csv inside a function: not a measured-heavy module of LAZY, import it "
         "at the top",
     ], lazy
-    assert lazy_violations(found, "pkg", pending={"pkg.geometry.m", "pkg.stages.s"}) == []
