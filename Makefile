@@ -37,7 +37,7 @@ test-fast: $(STAMP) system
 lint: $(STAMP)
 	$(BIN)/snakemake --lint
 
-# Every benchmark (about 25 min on 2 cores); each prints its figures, see README "Speed".
+# Every benchmark (about 25 min on 2 cores); each prints its figures, see docs/validation.md "Speed".
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_otsu.py
 	$(BIN)/python benchmarks/bench_marching_cubes.py

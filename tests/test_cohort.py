@@ -297,7 +297,7 @@ def test_a_batched_lean_cohort_isolates_failures_and_reruns_only_what_changed(co
 
 
 def test_timing_columns_end_in_seconds_and_stay_out_of_the_cohort_table(boxes):
-    """README: two runs give the same tables except the `*_seconds` columns."""
+    """docs/faults.md, "Repeatability": two runs give the same tables except the `*_seconds` columns."""
     from vertebraflow.stages.personalise import COHORT_DEFORMATION_COLUMNS, DEFORMATION_COLUMNS
 
     standard, subjects, tmp = boxes

@@ -261,7 +261,7 @@ def test_rotated_real_vertebrae_read_back_within_one_degree(standard):
 #: back within these tolerances (degrees, the worst of 20 seeded trials; the worst level
 #: for the axial rotation).  Measured (mean / max |error|): six points Cobb 1.6 / 4.8,
 #: lordosis 1.8 / 4.9, axial 2.7 / 6.4; six + extended Cobb 1.6 / 3.4, lordosis 2.3 / 6.9
-#: (noisy rim points tilt the end plates they sit on), axial 2.8 / 6.4 (README).
+#: (noisy rim points tilt the end plates they sit on), axial 2.8 / 6.4 (docs/validation.md, "Spinal indices").
 NOISE_TOLERANCE_DEG = {"six": {"cobb": 6.0, "lordosis": 6.0, "axial": 8.0},
                        "extended": {"cobb": 5.0, "lordosis": 8.0, "axial": 8.0}}
 

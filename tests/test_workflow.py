@@ -53,7 +53,7 @@ def test_tables_have_one_row_per_model(workflow_run):
     assert (t1["mc_vs_cdt_hausdorff_mm"] <= 1.0).all(), t1[["level", "mc_vs_cdt_hausdorff_mm"]]
     seg = pd.read_csv(workflow_run / "results/tables/segmentation.tsv", sep="\t")
     assert sorted(seg["level"]) == sorted(LEVELS)
-    # quality: the lumbar models are sound; the thoracic crop box cuts the body (by design, see README)
+    # quality: the lumbar models are sound; the thoracic crop box cuts the body (by design, see docs/segmentation.md)
     quality = dict(zip(t1["level"], t1["quality"]))
     assert all(quality[lv] == "ok" for lv in LUMBAR_LABEL), quality
     # with the shape prior (segmentation.prior, L1 of the bundled reference) the box cuts it above and below

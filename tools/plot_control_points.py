@@ -1,4 +1,4 @@
-"""Figures of the README's personalisation section: control points on a standard model, error map.
+"""Figures of docs/personalisation.md: control points on a standard model, error map.
 
     .venv/bin/python tools/plot_control_points.py          (after a workflow run)
 

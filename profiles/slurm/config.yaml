@@ -16,7 +16,7 @@ default-resources:
   mem_mb: 1000
   runtime: 10
 
-# Per-rule changes, merged over the rules' own resources (README: "Changing resources"),
+# Per-rule changes, merged over the rules' own resources (docs/cluster.md, "Changing resources"),
 # e.g.
 # set-resources:
 #   cdt:

@@ -252,7 +252,7 @@ properties:
         description: >
           tetgen (default): TetGen's constrained quality Delaunay tetrahedralization, and fTetWild (pytetwild)
           instead for a surface on which TetGen fails (cdt.json says engine and tetgen_error); tetwild: fTetWild
-          always (slower, boundary within its envelope, not bitwise repeatable; README "Meshing engines")
+          always (slower, boundary within its envelope, not bitwise repeatable; docs/fe-export.md, "Meshing engines")
   decimate:
     type: object
     default: {}
@@ -271,7 +271,7 @@ properties:
     description: >
       Bone material of the FE export, as Bonemat does (Taddei et al. 2004, 2007): per element the HU volume is
       sampled at quadrature points (trilinear, patient space), HU -> ash density -> wet apparent density ->
-      Young's modulus; elements are binned into materials (README "Finite-element models")
+      Young's modulus; elements are binned into materials (docs/fe-export.md, "Bone material")
     properties:
       calibration:
         type: object
@@ -416,7 +416,7 @@ properties:
           subject's FE files get a part disc_{upper}_{lower} per disc with spine.disc.material, and its viewer shows
           them. A pair without room for a disc (end plates overlapping, a level missing between them) is a warning
           and a discs.tsv row, not a failure. Off by default because the disc is a geometric approximation with a
-          placeholder material and is not tied to the bone (README "Intervertebral discs")
+          placeholder material and is not tied to the bone (docs/fe-export.md, "Intervertebral discs")
       disc:
         type: object
         default: {}
@@ -450,7 +450,7 @@ properties:
             description: >
               the disc's one fixed material in the FE files. Default: linear elastic annulus ground substance,
               E 4.2 MPa, nu 0.45 (Shirazi-Adl et al. 1986, Spine 11:914; reused by many lumbar FE models), without the
-              annulus fibres or a nucleus: a placeholder for FE users to replace (README)
+              annulus fibres or a nucleus: a placeholder for FE users to replace (docs/fe-export.md)
             properties:
               name:
                 type: string
@@ -496,7 +496,7 @@ properties:
           drift c(x) of the paper's eq. 10 (quadratic needs >= 10 control points). constant (with
           prealign rigid) makes the far parts follow the rigid map of the points instead of an affine
           map extrapolated from them: on adjacent lumbar levels, six points, mean surface distance
-          1.14-2.04 mm (mean 1.55) against 1.21-2.13 mm (1.67) with a linear drift (README, personalisation accuracy)
+          1.14-2.04 mm (mean 1.55) against 1.21-2.13 mm (1.67) with a linear drift (docs/personalisation.md, "Accuracy against real shapes")
       kernel:
         enum: [linear, cubic, thin_plate_spline]
         default: linear

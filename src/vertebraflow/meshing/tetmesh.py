@@ -104,7 +104,7 @@ def tetrahedralize_tetwild(vertices, faces, edge_length_mm=None, epsilon=TETWILD
     that the workflow cannot accept is undone here: its tets are negatively oriented
     (re-oriented by :func:`orient_tets`), and it writes ``__tracked_surface.stl`` into the
     working directory (run in a temporary folder). Even with ``threads=1`` this engine is
-    not bitwise repeatable (README, "Meshing engines").
+    not bitwise repeatable (docs/fe-export.md, "Meshing engines").
     """
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int32)
