@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO / "src"))
 sys.path.insert(0, str(REPO / "tests"))
 
 from vertebraflow.meshing import decimate as dec  # noqa: E402
-from conftest import schema_default  # noqa: E402
+from conftest import MARCHING_CUBES, schema_default  # noqa: E402
 from vertebraflow import io  # noqa: E402
 from vertebraflow.geometry import mesh
 
@@ -45,7 +45,7 @@ def l3_fine():
     from test_decimate import label_mask, smooth_resample
     from vertebraflow.meshing import marching_cubes as surface
 
-    return surface.marching_cubes(smooth_resample(label_mask()))
+    return surface.marching_cubes(smooth_resample(label_mask()), **MARCHING_CUBES)
 
 
 def fast_simplification_alone(v, f, target_faces):

@@ -31,6 +31,10 @@ from vertebraflow.io.dicom import read_series  # noqa: E402
 from vertebraflow.geometry.image import index_to_physical  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.meshing.marching_cubes import enable_vtk_threads, marching_cubes  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
+
+SMOOTHING = schema_defaults()["marching_cubes"]   # the workflow's smoothing_iterations, passband
+RAW = {**SMOOTHING, "smoothing_iterations": 0}
 
 
 def bare_flying_edges(arr, level):
@@ -83,9 +87,9 @@ def main():
         # the bare call's work only: no speck/cavity removal (the workflow's masks are one
         # island already), no smoothing; still cropped, closed at the border, in mm, oriented
         "surface.marching_cubes, no smoothing, no speck removal": lambda: len(
-            marching_cubes(mask, smoothing_iterations=0, min_component_voxels=0)[1]),
-        "surface.marching_cubes, no smoothing": lambda: len(marching_cubes(mask, smoothing_iterations=0)[1]),
-        "surface.marching_cubes, default smoothing": lambda: len(marching_cubes(mask)[1]),
+            marching_cubes(mask, **RAW, min_component_voxels=0)[1]),
+        "surface.marching_cubes, no smoothing": lambda: len(marching_cubes(mask, **RAW)[1]),
+        "surface.marching_cubes, default smoothing": lambda: len(marching_cubes(mask, **SMOOTHING)[1]),
     }
     for fn in calls.values():                                         # warm-up (imports, caches)
         fn()

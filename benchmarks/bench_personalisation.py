@@ -30,6 +30,7 @@ from vertebraflow.io.control_points import read_point_pairs  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.personalisation.control_points import detect_control_points  # noqa: E402
 from vertebraflow.personalisation.kriging import KrigingDeformation  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
 
 LABELS = REPO / "data" / "ct" / "lumbar_ct_labels.nii.gz"
 LEVELS = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
@@ -73,7 +74,7 @@ def main():
     for spacing in (0.5, 1.0):
         for level, label in LEVELS.items():
             mask = smooth_mask(label, spacing)
-            surf = surface.marching_cubes(mask)
+            surf = surface.marching_cubes(mask, **schema_defaults()["marching_cubes"])
             seconds = best_of(lambda: detect_control_points(mask, surf), args.repeat)
             print(f"detect_control_points\t{spacing}\t{level}\t{seconds:.3f}")
     k = KrigingDeformation(*read_point_pairs(REPO / "data" / "control_points" / "paper_subject1.csv"))

@@ -37,6 +37,7 @@ import SimpleITK as sitk  # noqa: E402
 
 from ct_variants import (LUMBAR_LABELS as LEVELS, contrast_aorta, label_box, leave_one_out_prior,  # noqa: E402
                          neighbour_fraction, osteoporotic, severe, water_bath, write_series)
+from conftest import MARCHING_CUBES  # noqa: E402
 from vertebraflow.geometry import mesh  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.io.dicom import read_series  # noqa: E402
@@ -88,7 +89,7 @@ def run(roi, kwargs, labels, level):
         return {"dice": float("nan"), "neighbour_pct": float("nan"), "genus": -1, "quality": f"error: {exc}",
                 "seconds": time.perf_counter() - t0}
     seconds = time.perf_counter() - t0
-    topo = mesh.topology(*surface.marching_cubes(res.mask))
+    topo = mesh.topology(*surface.marching_cubes(res.mask, **MARCHING_CUBES))
     return {"dice": dice_against_label(res.mask, labels, label),
             "neighbour_pct": 100 * neighbour_fraction(res.mask, labels, label),
             "genus": topo["genus"], "quality": quality_text(res.flags + surface_flags(topo, level)),

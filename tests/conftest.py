@@ -123,3 +123,16 @@ def schema_default(*keys):
 def schema_material(material=None):
     """The ``material`` config section as the workflow reads it: ``material`` with the schema's defaults."""
     return fill_defaults({"material": dict(material or {})})["material"]
+
+
+#: ``marching_cubes`` keywords with the workflow's values (config ``marching_cubes``: smoothing_iterations,
+#: passband); ``RAW_MARCHING_CUBES`` is the unsmoothed contour (0 iterations).
+MARCHING_CUBES = dict(schema_default("marching_cubes"))
+RAW_MARCHING_CUBES = {**MARCHING_CUBES, "smoothing_iterations": 0}
+
+
+def mc_surface(mask, **kw):
+    """The mask's marching-cubes surface as the workflow makes it (the standard model's ``mc.ply``)."""
+    from vertebraflow.meshing.marching_cubes import marching_cubes
+
+    return marching_cubes(mask, **MARCHING_CUBES, **kw)

@@ -18,11 +18,10 @@ import SimpleITK as sitk
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS
 from vertebraflow.personalisation.control_points import DetectionError, detect_control_points
 
-from conftest import LUMBAR_LABELS as LABELS
+from conftest import LUMBAR_LABELS as LABELS, mc_surface
 from oracles import point_to_surface_distance
 
 LEVELS = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
@@ -121,7 +120,7 @@ def label_levels(spacing):
     out = {}
     for level, label in LEVELS.items():
         mask = smooth_mask(label, spacing=spacing)
-        surf = surface.marching_cubes(mask)
+        surf = mc_surface(mask)
         out[level] = (mask, surf, detect_control_points(mask, surf))
     return out
 
@@ -250,13 +249,6 @@ def test_extended_points_are_the_extremes_they_name(levels, level):
             assert sign * ((q - c) @ e_s) > -6.0, (plate, q, c)
 
 
-def test_surface_computed_when_not_given(coarse_levels):
-    mask, _, pts = coarse_levels["L3"]
-    again = detect_control_points(mask)
-    for n in pts:
-        assert np.linalg.norm(again[n] - pts[n]) < 1e-6
-
-
 def test_six_only_when_asked(coarse_levels):
     mask, surf, pts = coarse_levels["L2"]
     six = detect_control_points(mask, surf, extended=False)
@@ -276,7 +268,7 @@ def test_mirrored_mask_swaps_left_and_right(fine_levels, level):
     mirrored = sitk.Flip(mask, [True, False, False])
     mirrored.CopyInformation(mask)                 # same grid: the content is mirrored in x
     cx = image_centre(mask)[0]
-    got = detect_control_points(mirrored)
+    got = detect_control_points(mirrored, mc_surface(mirrored))
     for n in pts:
         expected = pts[SWAP[n]] * np.array([-1.0, 1.0, 1.0]) + np.array([2 * cx, 0.0, 0.0])
         assert np.linalg.norm(got[n] - expected) < 2.0, (n, got[n], expected)
@@ -295,7 +287,7 @@ def test_same_shape_other_index_order_gives_same_points(fine_levels):
     last = [mask.GetSize()[0] - 1, 0, mask.GetSize()[2] - 1]
     other.SetOrigin(mask.TransformIndexToPhysicalPoint(last))
     assert np.allclose(other.TransformIndexToPhysicalPoint([0, 0, 0]), mask.TransformIndexToPhysicalPoint(last))
-    got = detect_control_points(other)
+    got = detect_control_points(other, mc_surface(other))
     for n in pts:
         assert np.linalg.norm(got[n] - pts[n]) < 1.0, (n, got[n], pts[n])
 
@@ -308,7 +300,7 @@ def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
     mask, _, pts = fine_levels[level]
     rot = rotation(axis, degrees)
     turned, c = rotated(mask, rot)
-    got = detect_control_points(turned)
+    got = detect_control_points(turned, mc_surface(turned))
     for n in pts:
         expected = c + rot @ (pts[n] - c)
         assert np.linalg.norm(got[n] - expected) < 2.0, (n, got[n], expected)
@@ -319,7 +311,8 @@ def test_rotated_mask_gives_rotated_points(fine_levels, level, axis, degrees):
 def test_grid_spacing_does_not_move_the_points(level):
     """The same label at 0.5 mm and resampled to 1 mm: the points agree within 1.5 mm."""
     fine = smooth_mask(LEVELS[level], spacing=0.5)
-    a, b = detect_control_points(fine), detect_control_points(resampled(fine, 1.0))
+    coarse = resampled(fine, 1.0)
+    a, b = detect_control_points(fine, mc_surface(fine)), detect_control_points(coarse, mc_surface(coarse))
     d = {n: float(np.linalg.norm(a[n] - b[n])) for n in a}
     assert max(d.values()) < 1.5, d
 
@@ -340,7 +333,8 @@ def test_detector_on_the_pipeline_masks(workflow_run, level):
     mask = io.read_image(std / "mask.nii.gz")
     pts = detect_control_points(mask, io.read_ply(std / "mc.ply"))
     check_anatomy(pts, level, pedicle_range=(10.0, 25.0))
-    fine = detect_control_points(resampled(mask, 0.5))
+    half = resampled(mask, 0.5)
+    fine = detect_control_points(half, mc_surface(half))
     d = {n: float(np.linalg.norm(fine[n] - pts[n])) for n in pts}
     assert max(d.values()) < 2.5, d     # measured <= 2.1 mm (L4's hollow right pedicle)
 
@@ -348,7 +342,7 @@ def test_detector_on_the_pipeline_masks(workflow_run, level):
 # ----------------------------------------------------------------------------- T12, errors
 def test_t12_cut_by_the_scan_is_flagged():
     mask = smooth_mask(T12)
-    d = detect_control_points(mask, return_details=True)
+    d = detect_control_points(mask, mc_surface(mask), return_details=True)
     assert any("cut" in w for w in d.warnings), d.warnings
     pts = d.points
     assert pts["left_pedicle_superior"][0] - pts["right_pedicle_superior"][0] > 10.0
@@ -368,6 +362,6 @@ def test_no_canal_or_empty_mask_raise(coarse_levels):
     body_only.CopyInformation(mask)
     assert yy.max() > pts["endplate_superior_center"][1] + 40.0
     with pytest.raises(DetectionError, match="canal"):
-        detect_control_points(body_only)
+        detect_control_points(body_only, mc_surface(body_only))
     with pytest.raises(DetectionError, match="empty"):
-        detect_control_points(sitk.Image(20, 20, 20, sitk.sitkUInt8))
+        detect_control_points(sitk.Image(20, 20, 20, sitk.sitkUInt8), (np.zeros((0, 3)), np.zeros((0, 3), int)))

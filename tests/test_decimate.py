@@ -13,6 +13,7 @@ from vertebraflow.meshing.errors import MeshingError
 from vertebraflow.geometry import mesh
 from vertebraflow.meshing import marching_cubes as surface
 
+from conftest import MARCHING_CUBES
 from oracles import point_to_surface_distance
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
@@ -55,14 +56,14 @@ def check_decimated(full, out, target, genus, components=1):
 @pytest.fixture(scope="module")
 def l3_fine():
     """~150k-face L3 surface (0.5 mm, smoothed mask)."""
-    v, f = surface.marching_cubes(smooth_resample(label_mask()))
+    v, f = surface.marching_cubes(smooth_resample(label_mask()), **MARCHING_CUBES)
     assert 140_000 <= len(f) <= 170_000
     return v, f
 
 
 @pytest.fixture(scope="module")
 def l3_coarse():
-    return surface.marching_cubes(label_mask())
+    return surface.marching_cubes(label_mask(), **MARCHING_CUBES)
 
 
 def torus(big=10.0, small=3.5, spacing=0.6):
@@ -76,7 +77,7 @@ def torus(big=10.0, small=3.5, spacing=0.6):
     arr = ((np.hypot(x, y) - big) ** 2 + z**2 <= small**2).astype(np.uint8)
     out = sitk.GetImageFromArray(arr)
     out.CopyInformation(img)
-    return surface.marching_cubes(out)
+    return surface.marching_cubes(out, **MARCHING_CUBES)
 
 
 def test_target_face_count_is_euler():

@@ -17,7 +17,7 @@ from vertebraflow.io.dicom import read_series
 from vertebraflow.segmentation import crop_to_box, crop_to_label, dice, dice_against_label, segment_vertebra
 from vertebraflow.segmentation.region import patient_aligned
 
-from conftest import LUMBAR_DICOM, LUMBAR_LABEL
+from conftest import LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
 from ct_variants import label_box, neighbour_fraction, osteoporotic, water_bath, write_series
 
 pytestmark = pytest.mark.slow     # CT variants written as DICOM and segmented whole: minutes
@@ -48,7 +48,7 @@ def _label_mode(image, labels, level):
 
 
 def _genus(mask):
-    return mesh.topology(*surface.marching_cubes(mask))["genus"]
+    return mesh.topology(*surface.marching_cubes(mask, **MARCHING_CUBES))["genus"]
 
 
 @pytest.mark.parametrize("level", LEVELS)

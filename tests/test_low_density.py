@@ -15,7 +15,7 @@ from vertebraflow.io.dicom import read_series
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.segmentation import crop_to_box, dice_against_label, segment_vertebra
 
-from conftest import LUMBAR_DICOM, LUMBAR_LABEL
+from conftest import LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
 from ct_variants import (contrast_aorta, label_box, leave_one_out_prior, neighbour_fraction, osteoporotic, severe,
                          water_bath, write_series)
 
@@ -35,7 +35,7 @@ def ct_osteoporotic(ct, labels, tmp_path_factory):
 
 
 def _genus(mask):
-    return mesh.topology(*surface.marching_cubes(mask))["genus"]
+    return mesh.topology(*surface.marching_cubes(mask, **MARCHING_CUBES))["genus"]
 
 
 def _whole(image, labels, level, folder, prior=None, medium="water", orientation="axial"):

@@ -23,6 +23,7 @@ from vertebraflow.geometry import mesh
 
 from vertebraflow.meshing import marching_cubes as surface
 
+from conftest import MARCHING_CUBES, RAW_MARCHING_CUBES
 from oracles import point_to_surface_distance
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "ct" / "lumbar_ct_labels.nii.gz"
@@ -202,7 +203,7 @@ def test_l3_3mm_closed_placed_and_volume(l3_3mm):
     # the crop touches every face of the image box, so padding is really exercised
     assert all(a[s].any() for s in (np.s_[0], np.s_[-1], np.s_[:, 0], np.s_[:, -1], np.s_[:, :, 0], np.s_[:, :, -1]))
     t0 = time.perf_counter()
-    v, f, n = surface.marching_cubes(l3_3mm, return_normals=True)
+    v, f, n = surface.marching_cubes(l3_3mm, **MARCHING_CUBES, return_normals=True)
     seconds = time.perf_counter() - t0
     check_closed(v, f, genus=1)               # the vertebral foramen makes a ring: genus 1
     d = check_placement(l3_3mm, v)
@@ -216,7 +217,7 @@ def test_l3_3mm_closed_placed_and_volume(l3_3mm):
 
 def test_l3_3mm_unsmoothed_vertices_on_voxel_edge_midpoints(l3_3mm):
     """No smoothing: each vertex is the midpoint of an inside and an outside voxel centre."""
-    v, f = surface.marching_cubes(l3_3mm, smoothing_iterations=0)
+    v, f = surface.marching_cubes(l3_3mm, **RAW_MARCHING_CUBES)
     check_closed(v, f, genus=1)
     idx = np.array([l3_3mm.TransformPhysicalPointToContinuousIndex(tuple(map(float, p))) for p in v])
     half = np.abs(idx - np.floor(idx) - 0.5) < 1e-4
@@ -232,7 +233,7 @@ def test_l3_3mm_unsmoothed_vertices_on_voxel_edge_midpoints(l3_3mm):
 def test_l3_half_mm(l3_half_mm, l3_3mm):
     assert voxel_count(l3_half_mm) == 216 * voxel_count(l3_3mm)   # resampling kept every voxel
     t0 = time.perf_counter()
-    v, f, n = surface.marching_cubes(l3_half_mm, return_normals=True)
+    v, f, n = surface.marching_cubes(l3_half_mm, **MARCHING_CUBES, return_normals=True)
     seconds = time.perf_counter() - t0
     check_closed(v, f, genus=1)
     d = check_placement(l3_half_mm, v)
@@ -249,7 +250,7 @@ def test_l3_half_mm(l3_half_mm, l3_3mm):
                          ids=["rot30", "rot30-reflected"])
 def test_rotated_anisotropic_ellipsoid(direction):
     mask = ellipsoid_mask(direction)
-    v, f, n = surface.marching_cubes(mask, return_normals=True)
+    v, f, n = surface.marching_cubes(mask, **MARCHING_CUBES, return_normals=True)
     check_closed(v, f, genus=0)
     check_placement(mask, v)
     check_volume(mask, v, f)
@@ -267,7 +268,7 @@ def test_sphere_volume_and_radius():
     c, r = np.array([-5.0, 7.0, 3.0]), 9.0
     mask = make_mask(lambda p: np.linalg.norm(p - c, axis=1) <= r, (28, 28, 28), (0.75, 0.75, 0.75),
                      origin=c - 0.75 * 13.5)
-    v, f, n = surface.marching_cubes(mask, return_normals=True)
+    v, f, n = surface.marching_cubes(mask, **MARCHING_CUBES, return_normals=True)
     check_closed(v, f, genus=0)
     assert mesh.signed_volume(v, f) == pytest.approx(4 / 3 * np.pi * r**3, rel=0.05)
     radius = np.linalg.norm(v - c, axis=1)
@@ -284,7 +285,7 @@ def test_torus_genus_one():
     size, spacing, direction = np.array([44, 44, 12]), np.array([0.7, 0.7, 0.8]), rot_z(17)
     origin = -(direction * spacing) @ ((size - 1) / 2)          # torus centred on (0, 0, 0)
     mask = make_mask(inside, size, spacing, origin, direction)
-    v, f, n = surface.marching_cubes(mask, return_normals=True)
+    v, f, n = surface.marching_cubes(mask, **MARCHING_CUBES, return_normals=True)
     check_closed(v, f, genus=1)
     check_placement(mask, v)
     check_volume(mask, v, f)
@@ -294,10 +295,10 @@ def test_torus_genus_one():
 def test_mask_filling_the_whole_image_is_closed():
     img = sitk.Image([12, 10, 8], sitk.sitkUInt8) + 1
     img.SetSpacing((1.0, 2.0, 3.0))
-    v, f = surface.marching_cubes(img)
+    v, f = surface.marching_cubes(img, **MARCHING_CUBES)
     check_closed(v, f, genus=0)
     check_placement(img, v)
-    v, f = surface.marching_cubes(img, smoothing_iterations=0)
+    v, f = surface.marching_cubes(img, **RAW_MARCHING_CUBES)
     check_closed(v, f, genus=0)
     assert v.min(axis=0) == pytest.approx([-0.5, -1.0, -1.5], abs=1e-6)   # half a voxel out
     assert v.max(axis=0) == pytest.approx([11.5, 19.0, 22.5], abs=1e-6)
@@ -309,40 +310,40 @@ def test_specks_and_cavities():
     a[9, 9, 9] = 0                 # one-voxel cavity
     a[17, 17, 17] = 1              # one-voxel island
     img = sitk.GetImageFromArray(a)
-    v, f = surface.marching_cubes(img)
+    v, f = surface.marching_cubes(img, **MARCHING_CUBES)
     check_closed(v, f, genus=0, components=1)
     area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
     assert area.min() > 1e-3
-    v0, f0 = surface.marching_cubes(img, min_component_voxels=0)
+    v0, f0 = surface.marching_cubes(img, **MARCHING_CUBES, min_component_voxels=0)
     assert mesh.topology(v0, f0)["components"] == 3     # outer, cavity shell, island
     # a mask that is only a speck is kept (largest component), not emptied
     b = np.zeros((5, 5, 5), np.uint8)
     b[2, 2, 2] = 1
-    vb, fb = surface.marching_cubes(sitk.GetImageFromArray(b), smoothing_iterations=0)
+    vb, fb = surface.marching_cubes(sitk.GetImageFromArray(b), **RAW_MARCHING_CUBES)
     check_closed(vb, fb, genus=0)
 
 
 def test_label_and_empty(l3_3mm):
     labels = sitk.ReadImage(str(LABELS))
-    v1, f1 = surface.marching_cubes(labels, label=L3)
-    v2, f2 = surface.marching_cubes(l3_3mm)
+    v1, f1 = surface.marching_cubes(labels, **MARCHING_CUBES, label=L3)
+    v2, f2 = surface.marching_cubes(l3_3mm, **MARCHING_CUBES)
     assert np.array_equal(f1, f2) and np.allclose(v1, v2)       # cropping changes nothing
     with pytest.raises(ValueError):
-        surface.marching_cubes(l3_3mm * 0)
+        surface.marching_cubes(l3_3mm * 0, **MARCHING_CUBES)
     with pytest.raises(ValueError):
-        surface.marching_cubes(sitk.Image([4, 4], sitk.sitkUInt8))
+        surface.marching_cubes(sitk.Image([4, 4], sitk.sitkUInt8), **MARCHING_CUBES)
 
 
 def test_deterministic_and_threads(l3_half_mm):
     assert surface.enable_vtk_threads() == "STDThread"
-    v1, f1 = surface.marching_cubes(l3_half_mm)
-    v2, f2 = surface.marching_cubes(l3_half_mm)
+    v1, f1 = surface.marching_cubes(l3_half_mm, **MARCHING_CUBES)
+    v2, f2 = surface.marching_cubes(l3_half_mm, **MARCHING_CUBES)
     assert np.array_equal(v1, v2) and np.array_equal(f1, f2)
 
 
 def test_surface_stats(l3_3mm):
     # what the marching_cubes stage records (stages.standard.marching_cubes)
-    v, f = surface.marching_cubes(l3_3mm)
+    v, f = surface.marching_cubes(l3_3mm, **MARCHING_CUBES)
     stats = mesh.mesh_summary(v, f)
     assert stats["faces"] == len(f) and stats["vertices"] == len(v)
     assert stats["area_mm2"] > 0
@@ -410,7 +411,7 @@ def test_two_big_components_and_a_big_cavity_are_kept():
     a[3:9, 14:27, 4:16] = 1                              # second block, with ...
     a[5:7, 17:22, 7:12] = 0                              # ... a 50-voxel cavity
     a[12, 12, 12] = 1                                    # speck
-    v, f = surface.marching_cubes(sitk.GetImageFromArray(a), smoothing_iterations=0)
+    v, f = surface.marching_cubes(sitk.GetImageFromArray(a), **RAW_MARCHING_CUBES)
     check_closed(v, f, components=3)                     # two outer shells + the cavity shell
     assert mesh.signed_volume(v, f) == pytest.approx(343 + 6 * 13 * 12 - 50, rel=0.03)
 
@@ -419,7 +420,7 @@ def test_contour_of_noise_is_manifold():
     """Binary flying edges gives a closed 2-manifold even on noise (why non-manifold
     smoothing can stay off)."""
     a = noisy_mask(np.random.default_rng(3), (18, 16, 14), 0.45)
-    v, f = surface.marching_cubes(sitk.GetImageFromArray(a), smoothing_iterations=0, min_component_voxels=0)
+    v, f = surface.marching_cubes(sitk.GetImageFromArray(a), **RAW_MARCHING_CUBES, min_component_voxels=0)
     t = mesh.topology(v, f)
     assert t["non_manifold_edges"] == 0 and t["non_manifold_vertices"] == 0 and t["boundary_edges"] == 0, t
     assert mesh.is_watertight(f) and mesh.is_consistently_oriented(f)
@@ -456,7 +457,7 @@ def test_unsmoothed_surface_is_scikit_images(case):
     ambiguous cubes differently); the same area to 0.2 %, and the volume of the voxels."""
     mask = SKIMAGE_CASES[case]()
     vs, fs = skimage_surface(mask)
-    v, f = surface.marching_cubes(mask, smoothing_iterations=0)
+    v, f = surface.marching_cubes(mask, **RAW_MARCHING_CUBES)
     ours_to_reference, reference_to_ours = point_to_surface_distance(v, vs, fs), point_to_surface_distance(vs, v, f)
     assert ours_to_reference.max() < 1e-6, ours_to_reference.max()
     assert reference_to_ours.max() <= 0.5 * min(mask.GetSpacing()), reference_to_ours.max()
@@ -472,6 +473,6 @@ def test_smoothed_surface_within_half_a_voxel_diagonal_of_scikit_images(case):
     """The default smoothing moves the surface less than half a voxel diagonal from the level set."""
     mask = SKIMAGE_CASES[case]()
     vs, fs = skimage_surface(mask)
-    v, f = surface.marching_cubes(mask)
+    v, f = surface.marching_cubes(mask, **MARCHING_CUBES)
     hausdorff = max(point_to_surface_distance(v, vs, fs).max(), point_to_surface_distance(vs, v, f).max())
     assert hausdorff <= 0.5 * voxel_diagonal(mask), (hausdorff, voxel_diagonal(mask))

@@ -223,6 +223,9 @@ properties:
         exclusiveMinimum: 0
         maximum: 2
         default: 0.02
+        description: >
+          windowed-sinc pass band (lower is smoother); with 20 iterations, Slicer's smoothing with twice its pass
+          band, which shrinks 3 mm vertebrae less and leaves no visible staircase (docs/tuning.md, "Marching cubes")
   cdt:
     type: object
     default: {}

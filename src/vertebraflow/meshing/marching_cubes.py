@@ -37,11 +37,6 @@ from vtkmodules.vtkFiltersGeneral import vtkDiscreteFlyingEdges3D
 from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.geometry.image import index_to_physical, index_to_physical_matrix
 
-#: Windowed-sinc iterations and pass band: Slicer's 20 iterations with twice its pass band,
-#: which shrinks 3 mm vertebrae less and leaves no visible staircase (docs/tuning.md,
-#: "Marching cubes").
-DEFAULT_SMOOTHING_ITERATIONS = 20
-DEFAULT_PASSBAND = 0.02
 #: 6-connected islands (and enclosed background cavities) smaller than this are dropped
 #: (filled) before contouring: windowed-sinc smoothing shrinks a speck of a few voxels
 #: to (almost) a point, leaving zero-area triangles with undefined normals.
@@ -271,9 +266,9 @@ def _from_contour(pd):
 
 def marching_cubes(
     mask_image,
-    smoothing_iterations: int = DEFAULT_SMOOTHING_ITERATIONS,
-    passband: float = DEFAULT_PASSBAND,
     *,
+    smoothing_iterations: int,
+    passband: float,
     label: int | None = None,
     min_component_voxels: int = DEFAULT_MIN_COMPONENT_VOXELS,
     return_normals: bool = False,
@@ -287,11 +282,12 @@ def marching_cubes(
         3-D scalar mask; voxels ``!= 0`` (or ``== label``) are inside.  Any spacing,
         origin and direction; the mask may touch the image border.
     smoothing_iterations : int
-        Windowed-sinc iterations; 0 disables smoothing (raw discrete flying edges:
-        vertices exactly on voxel-edge midpoints).
+        Windowed-sinc iterations (config ``marching_cubes.smoothing_iterations``); 0
+        disables smoothing (raw discrete flying edges: vertices exactly on voxel-edge
+        midpoints).
     passband : float
-        Windowed-sinc pass band in (0, 2); lower is smoother (Slicer maps its smoothing
-        factor s to ``10**(-4 s)``; the default 0.02 is s = 0.42).
+        Windowed-sinc pass band in (0, 2) (config ``marching_cubes.passband``); lower is
+        smoother (Slicer maps its smoothing factor s to ``10**(-4 s)``: 0.02 is s = 0.42).
     label : int, optional
         Use ``mask == label`` instead of ``mask != 0``.
     min_component_voxels : int

@@ -1,13 +1,13 @@
 """The control points of one segmented vertebra, detected on its standard model.
 
-``detect_control_points(mask_image, surface=None)`` takes a binary SimpleITK mask of
-one vertebra (any spacing, origin, direction) and returns ``{name: np.array([x, y, z])}``
-in patient mm, LPS: the six stereo-radiographic points of Aubin et al. (1997) and
+``detect_control_points(mask_image, surface)`` takes a binary SimpleITK mask of one
+vertebra (any spacing, origin, direction) and its surface, and returns
+``{name: np.array([x, y, z])}`` in patient mm, LPS: the six stereo-radiographic points of Aubin et al. (1997) and
 Delorme et al. (2003) (:data:`~vertebraflow.io.control_points.CONTROL_POINTS`) and, unless
 ``extended=False``, the extended set (:data:`~vertebraflow.io.control_points.EXTENDED`).
-Every point lies on the vertebra's surface (the marching-cubes surface of the mask, or
-the ``surface`` given).  Left is the patient's left (+x in LPS), also for a mirrored
-mask.  All directions are the vertebra's own (:mod:`.frame`: left, posterior,
+Every point lies on the vertebra's surface (the ``surface`` given: the standard model's
+marching-cubes surface in the workflow).  Left is the patient's left (+x in LPS), also
+for a mirrored mask.  All directions are the vertebra's own (:mod:`.frame`: left, posterior,
 superior), so the points turn with the vertebra.
 
 The six
@@ -49,7 +49,6 @@ from scipy import ndimage as ndi
 from vertebraflow.anatomy import EXTENDED, CONTROL_POINTS
 from vertebraflow.geometry import mesh as _mesh
 from vertebraflow.io.control_points import ControlPoints
-from vertebraflow.meshing.marching_cubes import marching_cubes
 from .surface_queries import corner as _corner, ray_hits
 from .frame import (WORK_SPACING_MM, FrameGrid, DetectionError, analyse, largest, mask_frame, prepare_mask,
                     touches_border)
@@ -268,7 +267,7 @@ def _arch(verts_u, canal, body_u):
 
 
 # ------------------------------------------------------------------ entry point
-def detect_control_points(mask_image, surface=None, *, label=None, extended=True, return_details=False):
+def detect_control_points(mask_image, surface, *, label=None, extended=True, return_details=False):
     """The control points of one segmented vertebra, patient mm (LPS), on its surface.
 
     Parameters
@@ -277,9 +276,9 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
         3-D mask of one vertebra (voxels != 0, or == ``label``, are bone); any spacing,
         origin and direction.  Superior must be within ~45 degrees of patient +z and
         the vertebra must contain its body and a closed (or nearly closed) arch.
-    surface : (vertices, faces), optional
+    surface : (vertices, faces)
         The vertebra's surface in the same patient mm (e.g. from
-        :func:`vertebraflow.meshing.marching_cubes.marching_cubes`); computed from the mask if omitted.
+        :func:`vertebraflow.meshing.marching_cubes.marching_cubes` with the configured smoothing).
     label : int, optional
         Use ``mask == label`` instead of ``mask != 0``.
     extended : bool
@@ -300,7 +299,7 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
     inside, mask_float, corners, c0 = prepare_mask(mask_image, label)
     c, R, pca_used = mask_frame(mask_float, corners, c0)
     a = analyse(mask_float, c, R, corners, WORK_SPACING_MM)
-    verts_u, tri_u = _surface_in_frame(mask_image, surface, label, c, R)
+    verts_u, tri_u = _surface_in_frame(surface, c, R)
 
     to_patient = (lambda u: c + R @ u)
     plates = _endplate_centres(tri_u, a.body_u)
@@ -329,11 +328,8 @@ def detect_control_points(mask_image, surface=None, *, label=None, extended=True
         pedicles=pedicles, warnings=warnings)
 
 
-def _surface_in_frame(mask_image, surface, label, c, R):
-    """The surface's vertices and triangles in the vertebra's frame (outward), the
-    marching-cubes surface of the mask when none is given."""
-    if surface is None:
-        surface = marching_cubes(mask_image, label=label)
+def _surface_in_frame(surface, c, R):
+    """The surface's vertices and triangles in the vertebra's frame (outward)."""
     verts = np.asarray(surface[0], dtype=np.float64)
     faces = _mesh.orient_outward(verts, np.asarray(surface[1], dtype=np.int64))
     verts_u = (verts - c) @ R
