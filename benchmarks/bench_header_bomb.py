@@ -33,13 +33,14 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 LUMBAR = REPO / "data" / "ct" / "lumbar_ct_dicom"
+from conftest import INGEST  # noqa: E402  (the workflow's ingest keywords, written into each case's script)
 
 HWM = "\nimport re\nprint('VmHWM', re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1))"
 CASES = {
     "pydicom header pass": "import pydicom, sys; pydicom.dcmread(sys.argv[1] + '/IM0002.dcm', stop_before_pixels=True)",
     "read_series": ("import sys\nfrom vertebraflow.io.dicom import DicomError, read_series\n"
-                    "try:\n    read_series(sys.argv[1])\nexcept DicomError as exc:\n    print(exc)"),
-    "read_series, bundled lumbar": f"from vertebraflow.io.dicom import read_series; read_series({str(LUMBAR)!r})",
+                    f"try:\n    read_series(sys.argv[1], **{INGEST!r})\nexcept DicomError as exc:\n    print(exc)"),
+    "read_series, bundled lumbar": f"from vertebraflow.io.dicom import read_series; read_series({str(LUMBAR)!r}, **{INGEST!r})",
 }
 
 

@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io.dicom import read_series  # noqa: E402
+from vertebraflow.stages.ingest import read_options  # noqa: E402
 from vertebraflow.geometry.image import index_to_physical  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.meshing.marching_cubes import enable_vtk_threads, marching_cubes  # noqa: E402
@@ -74,7 +75,7 @@ def main():
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
     enable_vtk_threads()
-    ct, _ = read_series(REPO / "data/ct/thoracic_ct_dicom")
+    ct, _ = read_series(REPO / "data/ct/thoracic_ct_dicom", **read_options(**schema_defaults()["ingest"]))
     # the thoracic series repeated to 95 slices: the paper's L3 case is 512x512x95
     arr = np.concatenate([sitk.GetArrayFromImage(ct)] * 5)[:95]
     big = sitk.GetImageFromArray(arr)

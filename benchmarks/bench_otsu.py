@@ -27,6 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow.io.dicom import read_series  # noqa: E402
+from vertebraflow.stages.ingest import read_options  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
 from vertebraflow.segmentation.thresholds import integer_histogram, otsu_thresholds_from_histogram  # noqa: E402
 
 
@@ -55,7 +57,7 @@ def main():
     args = ap.parse_args()
     from skimage.filters import threshold_multiotsu
 
-    ct, _ = read_series(REPO / "data/ct/thoracic_ct_dicom")
+    ct, _ = read_series(REPO / "data/ct/thoracic_ct_dicom", **read_options(**schema_defaults()["ingest"]))
     arr = np.concatenate([sitk.GetArrayFromImage(ct)] * 5)[:95]
     print(f"# volume {arr.shape[::-1]} {arr.dtype}, {arr.size / 1e6:.1f} M voxels; median of {args.repeat}")
     t_hist, (counts, centers) = timed(lambda: integer_histogram(arr), args.repeat)

@@ -37,7 +37,7 @@ import SimpleITK as sitk  # noqa: E402
 
 from ct_variants import (LUMBAR_LABELS as LEVELS, contrast_aorta, label_box, leave_one_out_prior,  # noqa: E402
                          neighbour_fraction, osteoporotic, severe, water_bath, write_series)
-from conftest import MARCHING_CUBES  # noqa: E402
+from conftest import INGEST, MARCHING_CUBES  # noqa: E402
 from vertebraflow.geometry import mesh  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.io.dicom import read_series  # noqa: E402
@@ -60,10 +60,10 @@ def variants(work, ct, labels, template):
     """name -> CT image, each written as a DICOM series and read back by the workflow's ingest."""
     made = {"bundled": ct, "osteoporotic": osteoporotic(ct, labels), "severe": severe(ct, labels),
             "contrast": contrast_aorta(ct, labels)}
-    out = {name: read_series(write_series(image, work / name, template))[0] if name != "bundled" else image
+    out = {name: read_series(write_series(image, work / name, template), **INGEST)[0] if name != "bundled" else image
            for name, image in made.items()}
     for orientation in ("sagittal", "coronal"):
-        out[orientation] = read_series(write_series(ct, work / orientation, template, orientation=orientation))[0]
+        out[orientation] = read_series(write_series(ct, work / orientation, template, orientation=orientation), **INGEST)[0]
     return out
 
 
@@ -77,7 +77,7 @@ def region_and_inputs(images, labels, level, mode, variant, work, template):
     source, medium, orientation = WHOLE_VARIANTS[variant]
     bath = water_bath(images[source], labels, label, medium=medium)
     folder = write_series(bath, work / f"bath_{variant}_{level}", template, orientation=orientation)
-    return read_series(folder)[0], {}
+    return read_series(folder, **INGEST)[0], {}
 
 
 def run(roi, kwargs, labels, level):
@@ -112,7 +112,7 @@ def main():
     ap.add_argument("--out", type=Path, help="also write the rows as TSV")
     args = ap.parse_args()
     rows = []
-    ct, labels = read_series(DICOM)[0], sitk.ReadImage(str(LABELS))
+    ct, labels = read_series(DICOM, **INGEST)[0], sitk.ReadImage(str(LABELS))
     template = sorted(DICOM.iterdir())[0]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -72,7 +72,7 @@ def ct():
     """The bundled lumbar CT as read by the workflow's ingest (HU, LPS)."""
     from vertebraflow.io.dicom import read_series
 
-    return read_series(LUMBAR_DICOM)[0]
+    return read_series(LUMBAR_DICOM, **INGEST)[0]
 
 
 def prism_tets(n=24, r=10.0, h=20.0, offset=(0.0, 0.0, 0.0), max_volume=2.0):
@@ -136,3 +136,15 @@ def mc_surface(mask, **kw):
     from vertebraflow.meshing.marching_cubes import marching_cubes
 
     return marching_cubes(mask, **MARCHING_CUBES, **kw)
+
+
+def ingest_options(**overrides):
+    """``read_series`` keywords as the workflow's ingest passes them (config ``ingest`` with the schema's
+    defaults, a null ``max_series_mb`` resolved as for a job of unknown memory), with ``overrides``."""
+    from vertebraflow.stages.ingest import read_options
+
+    return {**read_options(**schema_default("ingest")), **overrides}
+
+
+#: ``read_series`` keywords of the workflow's default ingest.
+INGEST = ingest_options()

@@ -29,12 +29,12 @@ LUMBAR_UID = "1.2.826.0.1.3680043.8.498.136277145527.1"
 
 @pytest.fixture(scope="module")
 def lumbar():
-    return read_series(LUMBAR)
+    return read_series(LUMBAR, **INGEST)
 
 
 @pytest.fixture(scope="module")
 def thoracic():
-    return read_series(THORACIC)
+    return read_series(THORACIC, **INGEST)
 
 
 def sitk_series(folder):
@@ -50,7 +50,7 @@ def assert_same_grid(image, ref, atol=1e-4):
     np.testing.assert_allclose(image.GetDirection(), ref.GetDirection(), rtol=0, atol=1e-6)
 
 
-from conftest import copy_slices, edit_dicom as edit  # noqa: E402
+from conftest import INGEST, copy_slices, edit_dicom as edit, ingest_options  # noqa: E402
 
 
 # --- agreement with SimpleITK / GDCM ------------------------------------------
@@ -116,7 +116,7 @@ def test_per_slice_rescale_and_dtype(tmp_path, case):
         edit(tmp_path / names[victim], RescaleIntercept=36000)
     elif case == "fractional":
         edit(tmp_path / names[victim], RescaleSlope=0.37, RescaleIntercept=-1000.25)
-    image, geometry = read_series(tmp_path)
+    image, geometry = read_series(tmp_path, **INGEST)
     assert image.GetPixelID() == (sitk.sitkInt16 if case == "int16" else sitk.sitkFloat32)
     assert geometry["dtype"] == ("int16" if case == "int16" else "float32")
     volume = sitk.GetArrayViewFromImage(image)
@@ -141,7 +141,7 @@ def test_shuffled_names_and_stray_files(tmp_path, lumbar, caplog):
     (tmp_path / "README.txt").write_text("exported by a PACS, not an image\n")
     sitk.WriteImage(sitk.Image(8, 8, sitk.sitkUInt8), str(tmp_path / "thumbnail.png"))
     with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
-        image, geometry = read_series(tmp_path)
+        image, geometry = read_series(tmp_path, **INGEST)
     skipped = " ".join(r.getMessage() for r in caplog.records if r.name == "vertebraflow.io.dicom")
     assert "README.txt" in skipped and "thumbnail.png" in skipped
     assert_same_grid(image, lumbar[0], atol=1e-9)
@@ -174,7 +174,7 @@ def _oblique_copy(dst, step, n=6, shuffle=True):
 
 def test_oblique_geometry_matches_simpleitk(tmp_path):
     folder, r, p0 = _oblique_copy(tmp_path, lambda i, r: 3.0 * i * r[:, 2])
-    image, geometry = read_series(folder)
+    image, geometry = read_series(folder, **INGEST)
     ref = sitk_series(folder)
     assert_same_grid(image, ref)
     np.testing.assert_array_equal(sitk.GetArrayFromImage(image), sitk.GetArrayFromImage(ref))
@@ -187,7 +187,7 @@ def test_oblique_geometry_matches_simpleitk(tmp_path):
 @pytest.mark.parametrize("which", ["lumbar", "thoracic", "oblique"])
 def test_paper_equations_match_simpleitk(which, lumbar, thoracic, tmp_path):
     if which == "oblique":
-        image, geometry = read_series(_oblique_copy(tmp_path, lambda i, r: 3.0 * i * r[:, 2])[0])
+        image, geometry = read_series(_oblique_copy(tmp_path, lambda i, r: 3.0 * i * r[:, 2])[0], **INGEST)
     else:
         image, geometry = {"lumbar": lumbar, "thoracic": thoracic}[which]
     rng = np.random.default_rng(0)
@@ -211,7 +211,7 @@ def test_missing_slice_refused(tmp_path):
     copy_slices(LUMBAR, tmp_path)
     (tmp_path / "IM0050.dcm").unlink()  # z = 94.3018 + 49 * 3 = 241.3018
     with pytest.raises(DicomError, match="non-uniform slice gaps") as err:
-        read_series(tmp_path)
+        read_series(tmp_path, **INGEST)
     msg = str(err.value)
     assert "238.3018" in msg and "244.3018" in msg and "6.0000 mm" in msg and str(tmp_path) in msg
 
@@ -219,27 +219,27 @@ def test_missing_slice_refused(tmp_path):
 def test_uneven_spacing_and_duplicates_refused(tmp_path):
     uneven, _, _ = _oblique_copy(tmp_path / "uneven", lambda i, r: (3.0 * i + (0.5 if i == 4 else 0)) * r[:, 2])
     with pytest.raises(DicomError, match="non-uniform slice gaps"):
-        read_series(uneven)
+        read_series(uneven, **INGEST)
     dup, _, _ = _oblique_copy(tmp_path / "dup", lambda i, r: 3.0 * min(i, 4) * r[:, 2])
     with pytest.raises(DicomError, match="same position"):
-        read_series(dup)
+        read_series(dup, **INGEST)
 
 
 def test_gantry_tilt_refused(tmp_path):
     # positions advance 3 mm along the normal and 0.15 mm along the rows: ~2.9 deg tilt
     folder, _, _ = _oblique_copy(tmp_path, lambda i, r: i * (3.0 * r[:, 2] + 0.15 * r[:, 0]))
     with pytest.raises(DicomError, match="gantry tilt"):
-        read_series(folder)
+        read_series(folder, **INGEST)
     # 0.01 mm drift per 3 mm (0.19 deg) is within tolerance
     ok, _, _ = _oblique_copy(tmp_path / "ok", lambda i, r: i * (3.0 * r[:, 2] + 0.01 * r[:, 0]))
-    assert read_series(ok)[1]["slice_count"] == 6
+    assert read_series(ok, **INGEST)[1]["slice_count"] == 6
 
 
 def test_two_series_refused_then_selected(tmp_path):
     copy_slices(LUMBAR, tmp_path)
     copy_slices(THORACIC, tmp_path)
     with pytest.raises(DicomError, match="2 series") as err:
-        read_series(tmp_path)
+        read_series(tmp_path, **INGEST)
     msg = str(err.value)
     # the thoracic export has an empty SeriesInstanceUID
     assert LUMBAR_UID in msg and "SeriesInstanceUID=''" in msg
@@ -247,20 +247,20 @@ def test_two_series_refused_then_selected(tmp_path):
     # free-text descriptions stay out of messages (they land in logs and failed.tsv) unless asked for
     assert "CT abdomen 3mm" not in msg and "CT Body 3.0" not in msg
     with pytest.raises(DicomError, match="2 series") as err:
-        read_series(tmp_path, keep_description=True)
+        read_series(tmp_path, **ingest_options(keep_description=True))
     assert "SeriesDescription='CT abdomen 3mm'" in str(err.value) and "CT Body 3.0" in str(err.value)
-    image, geometry = read_series(tmp_path, series_uid=LUMBAR_UID)
+    image, geometry = read_series(tmp_path, series_uid=LUMBAR_UID, **INGEST)
     assert geometry["slice_count"] == 112 and image.GetSize() == (122, 101, 112)
-    assert read_series(tmp_path, series_uid="")[1]["slice_count"] == 20
+    assert read_series(tmp_path, series_uid="", **INGEST)[1]["slice_count"] == 20
     with pytest.raises(DicomError, match="not found"):
-        read_series(tmp_path, series_uid="1.2.3")
+        read_series(tmp_path, series_uid="1.2.3", **INGEST)
 
 
 def test_non_ct_refused(tmp_path):
     copy_slices(LUMBAR, tmp_path, ["IM0001.dcm", "IM0002.dcm", "IM0003.dcm"])
     edit(tmp_path / "IM0002.dcm", Modality="MR")
     with pytest.raises(DicomError, match="Modality is 'MR', expected 'CT'") as err:
-        read_series(tmp_path)
+        read_series(tmp_path, **INGEST)
     assert "IM0002.dcm" in str(err.value)
 
 
@@ -274,7 +274,7 @@ def test_inconsistent_plane_and_multiframe_refused(tmp_path):
         folder = copy_slices(LUMBAR, tmp_path / case, names)
         edit(folder / "IM0003.dcm", **attrs)
         with pytest.raises(DicomError, match=pattern) as err:
-            read_series(folder)
+            read_series(folder, **INGEST)
         assert "IM0003.dcm" in str(err.value)
 
 
@@ -283,20 +283,20 @@ def test_corrupt_and_empty_refused(tmp_path):
     raw = (folder / "IM0002.dcm").read_bytes()
     (folder / "IM0002.dcm").write_bytes(raw[: len(raw) - 5000])  # cut into the pixel data
     with pytest.raises(DicomError, match="IM0002.dcm.*cannot decode pixel data"):
-        read_series(folder)
+        read_series(folder, **INGEST)
     for cut in (300, 500):  # inside the file meta / the header: pydicom itself reads these silently
         (folder / "IM0002.dcm").write_bytes(raw[:cut])
         with pytest.raises(DicomError, match="IM0002.dcm.*truncated"):
-            read_series(folder)
+            read_series(folder, **INGEST)
     with pytest.raises(DicomError, match="does not exist"):
-        read_series(tmp_path / "nope")
+        read_series(tmp_path / "nope", **INGEST)
     (tmp_path / "empty").mkdir()
     with pytest.raises(DicomError, match="empty"):
-        read_series(tmp_path / "empty")
+        read_series(tmp_path / "empty", **INGEST)
     (tmp_path / "text").mkdir()
     (tmp_path / "text" / "notes.txt").write_text("no images here")
     with pytest.raises(DicomError, match="no DICOM image"):
-        read_series(tmp_path / "text")
+        read_series(tmp_path / "text", **INGEST)
 
 
 def test_object_without_pixels_skipped(tmp_path, caplog):
@@ -307,7 +307,7 @@ def test_object_without_pixels_skipped(tmp_path, caplog):
     ds.SOPClassUID = ds.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.88.11"  # Basic Text SR
     ds.save_as(folder / "report")
     with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
-        assert read_series(folder)[1]["slice_count"] == 3
+        assert read_series(folder, **INGEST)[1]["slice_count"] == 3
     assert any("report" in r.getMessage() and "without pixel data" in r.getMessage() for r in caplog.records)
 
 
@@ -320,11 +320,11 @@ def test_no_patient_identifiers(tmp_path, caplog):
     copy_slices(LUMBAR, tmp_path)
     (tmp_path / "README").write_text("x")
     with caplog.at_level(logging.DEBUG, logger="vertebraflow.io.dicom"):
-        _, geometry = read_series(tmp_path)
+        _, geometry = read_series(tmp_path, **INGEST)
     text = json.dumps(geometry) + caplog.text
     for value in ("ANON^LUMBAR", "ANON", "EX0001"):
         assert value not in text
     # only technical series fields: the free-text description is opt-in
     assert ds.SeriesDescription == "CT abdomen 3mm" and "CT abdomen" not in text
     assert "series_description" not in geometry
-    assert read_series(tmp_path, keep_description=True)[1]["series_description"] == "CT abdomen 3mm"
+    assert read_series(tmp_path, **ingest_options(keep_description=True))[1]["series_description"] == "CT abdomen 3mm"

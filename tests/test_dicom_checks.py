@@ -5,6 +5,7 @@ refusal must name the file, the tag and the value (issue 12's table, DICOM rows)
 """
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -16,7 +17,7 @@ import pytest
 from vertebraflow.io import dicom_checks
 from vertebraflow.io.dicom import DicomError, read_series
 
-from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM, copy_slices, edit_dicom as edit
+from conftest import INGEST, LUMBAR_DICOM, REPO, THORACIC_DICOM, copy_slices, edit_dicom as edit, ingest_options
 from dicom_variants import write_header_bomb, write_lying_header
 
 NAMES = [f"IM{i:04d}.dcm" for i in range(48, 54)]   # six slices through L3's body
@@ -43,7 +44,7 @@ def test_bad_number_on_one_slice_refused_naming_file_tag_value(tmp_path, attrs, 
     folder = series(tmp_path)
     edit(folder / "IM0050.dcm", **attrs)
     with pytest.raises(DicomError, match=pattern):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 @pytest.mark.parametrize("attrs,pattern", [
@@ -60,14 +61,14 @@ def test_bad_plane_on_every_slice_refused(tmp_path, attrs, pattern):
     for name in NAMES:
         edit(folder / name, **attrs)
     with pytest.raises(DicomError, match=pattern):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 def test_good_series_unchanged_by_the_checks(tmp_path):
     """The checks refuse nothing real: both bundled series read as before (equal to SimpleITK in test_dicom)."""
-    image, geometry = read_series(LUMBAR_DICOM)
+    image, geometry = read_series(LUMBAR_DICOM, **INGEST)
     assert geometry["size"] == [122, 101, 112] and geometry["rescale_slope"] == 1
-    _, thoracic = read_series(THORACIC_DICOM)
+    _, thoracic = read_series(THORACIC_DICOM, **INGEST)
     assert thoracic["size"] == [512, 512, 20]
 
 
@@ -79,20 +80,20 @@ def test_slice_size_limit_checked_on_the_header(tmp_path):
     edit(folder / "IM0051.dcm", Rows=20000, Columns=20000)  # the pixels are still 101x122: never decoded
     with pytest.raises(DicomError, match=r"IM0051.dcm: Rows x Columns x frames x bits = 20000 x 20000 x 1 x 16 "
                                          r"declares 800.0 MB of pixels, more than the per-file limit of 64 MB"):
-        read_series(folder)
+        read_series(folder, **INGEST)
     with pytest.raises(DicomError, match=r"IM0051.dcm: Rows x Columns 20000x20000, expected 101x122"):
-        read_series(folder, max_slice_mb=1000)  # a larger limit lets the header through to the next check
+        read_series(folder, **ingest_options(max_slice_mb=1000))  # a larger limit lets the header through to the next check
 
 
 def test_series_size_limit(tmp_path):
     folder = series(tmp_path)
     with pytest.raises(DicomError, match=r"6 slices of 122x101 make 0.1 MB of HU volume \(2 bytes per voxel\), "
                                          r"more than the 0 MB this job may hold"):
-        read_series(folder, max_series_mb=0.1)
+        read_series(folder, **ingest_options(max_series_mb=0.1))
     edit(folder / "IM0049.dcm", RescaleSlope=0.5)  # float32 volume: twice the bytes
     with pytest.raises(DicomError, match=r"0.3 MB of HU volume \(4 bytes per voxel\)"):
-        read_series(folder, max_series_mb=0.2)
-    assert read_series(folder, max_series_mb=0.3)[1]["dtype"] == "float32"
+        read_series(folder, **ingest_options(max_series_mb=0.2))
+    assert read_series(folder, **ingest_options(max_series_mb=0.3))[1]["dtype"] == "float32"
 
 
 def test_memory_model_scales_with_the_series():
@@ -123,7 +124,7 @@ def test_codestream_larger_than_header_refused_before_decoding(tmp_path):
         ds.SOPInstanceUID = f"{ds.SOPInstanceUID}.{k}"
         ds.save_as(folder / f"copy{k}")
     with pytest.raises(DicomError, match=r"compressed frame declares 512x512 pixels, the header 256x256"):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 @pytest.fixture(scope="module")
@@ -143,10 +144,10 @@ def test_header_bomb_is_small_on_disk_and_huge_inflated(header_bomb):
 
 # VmHWM, not ru_maxrss: the latter also counts the forking parent's pages before exec
 PEAK = textwrap.dedent("""
-    import re, sys
+    import json, re, sys
     from vertebraflow.io.dicom import DicomError, read_series
     try:
-        read_series(sys.argv[1])
+        read_series(sys.argv[1], **json.loads(sys.argv[2]))
     except DicomError as exc:
         print("REFUSED", exc)
     hwm = re.search(r"VmHWM:\\s+(\\d+) kB", open("/proc/self/status").read()).group(1)
@@ -156,7 +157,7 @@ PEAK = textwrap.dedent("""
 
 def test_header_bomb_refused_with_bounded_memory(header_bomb):
     """40000x40000 declared in a 3 MB deflated file: refused naming the file, < 400 MiB peak (was 6.4 GB)."""
-    res = subprocess.run([sys.executable, "-c", PEAK, str(header_bomb)], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", PEAK, str(header_bomb), json.dumps(INGEST)], capture_output=True, text=True,
                          cwd=REPO, timeout=300)
     out = res.stdout
     assert "REFUSED" in out and "IM0002.dcm: Rows x Columns x frames x bits = 40000 x 40000 x 1 x 16" in out, (
@@ -171,7 +172,7 @@ def test_deflated_stream_longer_than_its_header_refused(tmp_path):
     write_lying_header(LUMBAR_DICOM / NAMES[1], folder / NAMES[1], real_bytes=10000 * 10000 * 2)
     with pytest.raises(DicomError, match=r"IM0049.dcm: deflated dataset inflates to more than 16.8 MB, more than "
                                          r"its header declares"):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 def test_deflated_series_reads_like_the_original(tmp_path):
@@ -184,7 +185,7 @@ def test_deflated_series_reads_like_the_original(tmp_path):
         ds.file_meta.TransferSyntaxUID = "1.2.840.10008.1.2.1.99"
         ds.save_as(folder / name, enforce_file_format=True)
     assert pydicom.filereader.read_file_meta_info(folder / NAMES[0]).TransferSyntaxUID.endswith(".99")
-    got, geometry = read_series(folder)
-    want, _ = read_series(series(tmp_path / "plain"))
+    got, geometry = read_series(folder, **INGEST)
+    want, _ = read_series(series(tmp_path / "plain"), **INGEST)
     np.testing.assert_array_equal(sitk.GetArrayFromImage(got), sitk.GetArrayFromImage(want))
     assert geometry["transfer_syntax_uid"] == "1.2.840.10008.1.2.1.99"

@@ -19,7 +19,7 @@ import SimpleITK as sitk
 
 from vertebraflow.io.dicom import DicomError, read_series
 
-from conftest import LUMBAR_DICOM, REPO, THORACIC_DICOM
+from conftest import INGEST, LUMBAR_DICOM, REPO, THORACIC_DICOM, ingest_options
 from conftest import copy_slices as copy_series, edit_dicom as edit
 
 LUMBAR_UID = "1.2.826.0.1.3680043.8.498.136277145527.1"
@@ -28,7 +28,7 @@ NAMES5 = [f"IM{i:04d}.dcm" for i in range(1, 6)]
 
 @pytest.fixture(scope="module")
 def lumbar():
-    return read_series(LUMBAR_DICOM)
+    return read_series(LUMBAR_DICOM, **INGEST)
 
 
 def copy_slices(dst, names=None, src=LUMBAR_DICOM):
@@ -62,7 +62,7 @@ def test_random_names_with_dicomdir_readme_thumbnail(tmp_path, lumbar, caplog):
     (folder / "README").write_text("exported by a PACS\n")
     sitk.WriteImage(sitk.Image(8, 8, sitk.sitkUInt8), str(folder / "thumbnail.jpg"))
     with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
-        image, geometry = read_series(folder)
+        image, geometry = read_series(folder, **INGEST)
     warned = caplog.text
     assert "DICOMDIR" in warned and "README" in warned and "thumbnail.jpg" in warned
     np.testing.assert_array_equal(sitk.GetArrayFromImage(image), sitk.GetArrayFromImage(lumbar[0]))
@@ -88,7 +88,7 @@ def _uneven_stack(folder, positions=POSITIONS):
 def test_uneven_gaps_1_1_to_7_mm_refused_naming_positions(tmp_path):
     _uneven_stack(tmp_path)
     with pytest.raises(DicomError, match="non-uniform slice gaps") as err:
-        read_series(tmp_path)
+        read_series(tmp_path, **INGEST)
     msg = str(err.value)
     for text in ("6.0000 mm between 106.0000 and 112.0000 mm", "1.1000 mm between 112.0000 and 113.1000 mm",
                  "7.0000 mm between 118.0000 and 125.0000 mm", "expected 3.0000 mm", "resample_uneven_slices"):
@@ -98,7 +98,7 @@ def test_uneven_gaps_1_1_to_7_mm_refused_naming_positions(tmp_path):
 def test_uneven_gaps_resampled_on_request(tmp_path, caplog):
     originals = _uneven_stack(tmp_path)
     with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
-        image, geometry = read_series(tmp_path, resample_uneven=True)
+        image, geometry = read_series(tmp_path, **ingest_options(resample_uneven=True))
     assert "resampled 9 unevenly spaced slices onto 10 slices 3.0000 mm apart" in caplog.text
     grid = 100.0 + 3.0 * np.arange(10)  # median gap 3 mm, 27 mm extent -> 9 steps
     assert image.GetSize()[2] == 10 and image.GetSpacing()[2] == pytest.approx(3.0)
@@ -123,7 +123,7 @@ def test_uneven_gaps_resampled_on_request(tmp_path, caplog):
 def test_missing_slice_resampled_restores_grid(tmp_path, lumbar):
     copy_slices(tmp_path)
     (tmp_path / "IM0050.dcm").unlink()
-    image, geometry = read_series(tmp_path, resample_uneven=True)
+    image, geometry = read_series(tmp_path, **ingest_options(resample_uneven=True))
     ref = sitk.GetArrayFromImage(lumbar[0])
     got = sitk.GetArrayFromImage(image)
     assert got.shape == ref.shape and image.GetPixelID() == lumbar[0].GetPixelID()
@@ -151,7 +151,7 @@ def test_resampling_is_opt_in_in_the_config_schema():
 
 def test_localisers_are_skipped_with_a_warning(tmp_path, caplog):
     folder = copy_slices(tmp_path / "s", NAMES5)
-    want = read_series(folder)
+    want = read_series(folder, **INGEST)
     shutil.copy(LUMBAR_DICOM / "IM0060.dcm", folder / "scout_same_series")
     edit(folder / "scout_same_series", ImageType=["ORIGINAL", "PRIMARY", "LOCALIZER"],
          ImageOrientationPatient=[0, 1, 0, 0, 0, -1], ImagePositionPatient=[0, -300, 400])
@@ -159,14 +159,14 @@ def test_localisers_are_skipped_with_a_warning(tmp_path, caplog):
     edit(folder / "scout_own_series", ImageType=["ORIGINAL", "PRIMARY", "LOCALIZER"], SeriesInstanceUID="1.2.3.4",
          ImageOrientationPatient=[1, 0, 0, 0, 0, -1], ImagePositionPatient=[-200, 0, 400])
     with caplog.at_level(logging.WARNING, logger="vertebraflow.io.dicom"):
-        image, geometry = read_series(folder)
+        image, geometry = read_series(folder, **INGEST)
     assert "scout_same_series: skipped, localiser" in caplog.text and "scout_own_series: skipped" in caplog.text
     assert geometry == want[1]
     np.testing.assert_array_equal(sitk.GetArrayFromImage(image), sitk.GetArrayFromImage(want[0]))
     # the same image *not* flagged as a localiser is refused (cannot tell it from a broken series)
     edit(folder / "scout_same_series", ImageType=["ORIGINAL", "PRIMARY", "AXIAL"])
     with pytest.raises(DicomError, match="scout_same_series: ImageOrientationPatient"):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 @pytest.mark.parametrize("case,attrs,pattern", [
@@ -183,7 +183,7 @@ def test_not_ct_refused(tmp_path, case, attrs, pattern):
     ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID
     ds.save_as(folder / "IM0003.dcm")
     with pytest.raises(DicomError, match=pattern) as err:
-        read_series(folder)
+        read_series(folder, **INGEST)
     assert "IM0003.dcm" in str(err.value)
 
 
@@ -193,7 +193,7 @@ def test_pixel_data_missing_refused(tmp_path):
     del ds.PixelData  # Rows/Columns kept: an image whose pixels are gone
     ds.save_as(folder / "IM0004.dcm")
     with pytest.raises(DicomError, match="IM0004.dcm: cannot decode pixel data .*no Pixel Data"):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 def test_different_matrix_refused(tmp_path):
@@ -203,7 +203,7 @@ def test_different_matrix_refused(tmp_path):
     ds.Rows, ds.Columns, ds.PixelData = 64, 96, small.tobytes()
     ds.save_as(folder / "IM0002.dcm")
     with pytest.raises(DicomError, match=r"IM0002.dcm: Rows x Columns 64x96, expected 101x122"):
-        read_series(folder)
+        read_series(folder, **INGEST)
 
 
 @pytest.mark.parametrize("workers", [1, 2])
@@ -213,13 +213,13 @@ def test_corrupt_jpeg2000_slice_refused(tmp_path, workers):
     raw = victim.read_bytes()
     victim.write_bytes(raw[: len(raw) // 2])
     with pytest.raises(DicomError, match=f"{victim.name}: cannot decode pixel data"):
-        read_series(folder, workers=workers)
+        read_series(folder, workers=workers, **INGEST)
 
 
 def test_parallel_decoding_gives_the_same_volume():
     import SimpleITK as sitk
 
-    one, g1 = read_series(THORACIC_DICOM)
-    two, g2 = read_series(THORACIC_DICOM, workers=2)
+    one, g1 = read_series(THORACIC_DICOM, **INGEST)
+    two, g2 = read_series(THORACIC_DICOM, workers=2, **INGEST)
     np.testing.assert_array_equal(sitk.GetArrayViewFromImage(two), sitk.GetArrayViewFromImage(one))
     assert g1 == g2 and two.GetPixelID() == one.GetPixelID()

@@ -21,7 +21,7 @@ from vertebraflow.stages.ingest import ingest
 from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.io.dicom import DicomError, read_series
 
-from conftest import LUMBAR_DICOM, copy_slices, edit_dicom as edit
+from conftest import INGEST, LUMBAR_DICOM, copy_slices, edit_dicom as edit, ingest_options
 from dicom_variants import write_tilted_series
 
 NAMES = [f"IM{i:04d}.dcm" for i in range(40, 70)]  # 30 slices (87 mm) through L2-L4, 3 mm apart
@@ -30,7 +30,7 @@ TILT = math.degrees(math.atan(1 / 3))             # 18.43 deg (GE's 18.5): 1/3 p
 
 @pytest.fixture(scope="module")
 def original(tmp_path_factory):
-    return read_series(copy_slices(LUMBAR_DICOM, tmp_path_factory.mktemp("orig"), NAMES))
+    return read_series(copy_slices(LUMBAR_DICOM, tmp_path_factory.mktemp("orig"), NAMES), **INGEST)
 
 
 def tilted(folder, tilt=TILT, names=NAMES):
@@ -48,7 +48,7 @@ def in_patient_space(image, reference):
 def test_corrected_volume_matches_the_original_in_patient_space(tmp_path, original, sign):
     folder, shift = tilted(tmp_path / "tilted", sign * TILT)
     assert shift == pytest.approx(sign / 3)
-    image, geometry = read_series(folder, correct_tilt=True)
+    image, geometry = read_series(folder, **ingest_options(correct_tilt=True))
     ref_image, ref_geometry = original
     ref = sitk.GetArrayFromImage(ref_image).astype(np.float64)
     got = in_patient_space(image, ref_image)
@@ -84,7 +84,7 @@ def test_tilt_refused_naming_the_repair(tmp_path, original):
     folder, _ = tilted(tmp_path / "tilted")
     with pytest.raises(DicomError, match=r"gantry tilt / sheared stack, 18.43 deg .*set ingest: "
                                          r"\{correct_gantry_tilt: true\}.* as dcm2niix does") as err:
-        read_series(folder)
+        read_series(folder, **INGEST)
     assert "geometry problems" not in str(err.value)  # the only problem
 
 
@@ -93,15 +93,15 @@ def test_tilt_reported_before_uneven_gaps_and_both_repaired(tmp_path, original):
     folder, _ = tilted(tmp_path / "tilted")
     (folder / "IM0055.dcm").unlink()
     with pytest.raises(DicomError) as err:
-        read_series(folder)
+        read_series(folder, **INGEST)
     msg = str(err.value)
     assert "2 geometry problems, most basic first: (1) gantry tilt / sheared stack, 18.43 deg" in msg, msg
     assert "(2) non-uniform slice gaps" in msg and msg.index("gantry tilt") < msg.index("non-uniform")
     with pytest.raises(DicomError, match=r"^\S+: gantry tilt") as err:  # gaps repaired: only the tilt is left
-        read_series(folder, resample_uneven=True)
+        read_series(folder, **ingest_options(resample_uneven=True))
     with pytest.raises(DicomError, match=r"^\S+: non-uniform slice gaps"):
-        read_series(folder, correct_tilt=True)
-    image, geometry = read_series(folder, correct_tilt=True, resample_uneven=True)
+        read_series(folder, **ingest_options(correct_tilt=True))
+    image, geometry = read_series(folder, **ingest_options(correct_tilt=True, resample_uneven=True))
     assert geometry["gantry_tilt_corrected"] and geometry["resampled_uneven_slices"]
     assert geometry["slice_count"] == 30 and geometry["source_slice_count"] == 29
     ref_image = original[0]
@@ -118,7 +118,7 @@ def test_stack_not_on_one_line_is_refused_even_with_correction(tmp_path):
         z = 94.3018 + 3 * (39 + k)
         edit(folder / name, ImagePositionPatient=[-185.0437, -311.319 + (2.0 if k % 2 else 0.0), z])
     with pytest.raises(DicomError, match=r"do not lie on one line.*cannot be corrected"):
-        read_series(folder, correct_tilt=True)
+        read_series(folder, **ingest_options(correct_tilt=True))
 
 
 def test_correction_recorded_in_geometry_json(tmp_path):

@@ -17,7 +17,7 @@ from vertebraflow.io.dicom import read_series
 from vertebraflow.segmentation import crop_to_box, crop_to_label, dice, dice_against_label, segment_vertebra
 from vertebraflow.segmentation.region import patient_aligned
 
-from conftest import LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
+from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
 from ct_variants import label_box, neighbour_fraction, osteoporotic, water_bath, write_series
 
 pytestmark = pytest.mark.slow     # CT variants written as DICOM and segmented whole: minutes
@@ -29,7 +29,7 @@ TEMPLATE = sorted(LUMBAR_DICOM.iterdir())[0]
 @pytest.fixture(scope="module")
 def ct_osteoporotic(ct, labels, tmp_path_factory):
     folder = write_series(osteoporotic(ct, labels), tmp_path_factory.mktemp("osteoporotic"), TEMPLATE)
-    return read_series(folder)[0]
+    return read_series(folder, **INGEST)[0]
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def resliced(ct, tmp_path_factory):
     out = {}
     for orientation in ("axial", "sagittal", "coronal"):
         folder = write_series(ct, tmp_path_factory.mktemp(orientation), TEMPLATE, orientation=orientation)
-        out[orientation] = read_series(folder)
+        out[orientation] = read_series(folder, **INGEST)
     return out
 
 
@@ -100,7 +100,7 @@ def test_seed_picks_the_neighbour_in_the_same_box(ct, labels):
 def test_one_vertebra_alone_in_a_water_bath(ct, labels, tmp_path):
     """The paper's cadaveric case: no label, no box; the largest bone object is the vertebra."""
     folder = write_series(water_bath(ct, labels, LUMBAR_LABEL["L3"]), tmp_path / "bath", TEMPLATE)
-    scan = read_series(folder)[0]
+    scan = read_series(folder, **INGEST)[0]
     res = segment_vertebra(scan)
     assert res.summary["mode"] == "whole"
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL["L3"]) >= 0.85

@@ -15,7 +15,7 @@ from vertebraflow.io.dicom import read_series
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.segmentation import crop_to_box, dice_against_label, segment_vertebra
 
-from conftest import LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
+from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
 from ct_variants import (contrast_aorta, label_box, leave_one_out_prior, neighbour_fraction, osteoporotic, severe,
                          water_bath, write_series)
 
@@ -26,7 +26,7 @@ TEMPLATE = sorted(LUMBAR_DICOM.iterdir())[0]
 
 
 def _as_dicom(image, folder, orientation="axial"):
-    return read_series(write_series(image, folder, TEMPLATE, orientation=orientation))[0]
+    return read_series(write_series(image, folder, TEMPLATE, orientation=orientation), **INGEST)[0]
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from vertebraflow.fe import material as mat
 from vertebraflow.meshing.tetmesh import tetrahedralize
 from vertebraflow.geometry.mesh import from_polydata
 
-from conftest import LUMBAR_DICOM, schema_material
+from conftest import INGEST, LUMBAR_DICOM, schema_material
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +19,7 @@ def lumbar_ct():
     """The bundled lumbar CT (HU, its own geometry), cropped around L3's body to stay small."""
     from vertebraflow.io.dicom import read_series
 
-    image, _ = read_series(LUMBAR_DICOM)
+    image, _ = read_series(LUMBAR_DICOM, **INGEST)
     size = image.GetSize()
     return image[size[0] // 2 - 60: size[0] // 2 + 60, size[1] // 2 - 40: size[1] // 2 + 80, :]
 

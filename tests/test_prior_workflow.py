@@ -14,7 +14,7 @@ from vertebraflow import io
 from vertebraflow.io.dicom import read_series
 from vertebraflow.segmentation import dice_against_label
 
-from conftest import LUMBAR_DICOM, LUMBAR_LABELS, make_workdir, snakemake, no_subjects
+from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABELS, make_workdir, snakemake, no_subjects
 from ct_variants import osteoporotic, water_bath, write_series
 
 L3 = 29
@@ -24,7 +24,7 @@ L3 = 29
 def donor_run(tmp_path_factory):
     wd = make_workdir(tmp_path_factory.mktemp("prior"))
     labels = sitk.ReadImage(str(LUMBAR_LABELS))
-    bath = water_bath(osteoporotic(read_series(LUMBAR_DICOM)[0], labels), labels, L3)
+    bath = water_bath(osteoporotic(read_series(LUMBAR_DICOM, **INGEST)[0], labels), labels, L3)
     write_series(bath, wd / "donor", sorted(LUMBAR_DICOM.iterdir())[0])
     (wd / "config" / "vertebrae.tsv").write_text("level\tdicom\nL3\tdonor\n")
     no_subjects(wd)

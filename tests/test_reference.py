@@ -7,9 +7,10 @@ import SimpleITK as sitk
 from vertebraflow.segmentation import SegmentationError, crop_to_box
 from vertebraflow.segmentation.reference import choose_level, complete_levels, reference_labels, same_scan
 
-from conftest import DATA, LUMBAR_LABELS
+from conftest import DATA, LUMBAR_LABELS, schema_default
 
 LUMBAR_NAMES = DATA / "ct" / "lumbar_ct_labels.tsv"
+MAX_APART = schema_default("segmentation", "prior", "max_levels_apart")   # 1
 FIVE = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
 
 
@@ -26,7 +27,7 @@ FIVE = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
     ("donor7", None, None),          # not an anatomical name
 ])
 def test_choose_level(level, exclude, expected):
-    assert choose_level(level, FIVE, exclude=exclude) == expected
+    assert choose_level(level, FIVE, exclude=exclude, max_apart=MAX_APART) == expected
 
 
 def test_choose_level_distance_is_a_setting():
@@ -80,8 +81,8 @@ def test_a_row_without_a_reference_level(tmp_path, use):
     if use == "always":
         with pytest.raises(SegmentationError, match=r"donor7: segmentation.prior.use is 'always' but no reference "
                                                     r"level within 1 of 'donor7'"):
-            _shape_prior("donor7", volume, prior)
+            _shape_prior("donor7", volume, prior, schema_default("ingest"))
     else:
-        shape, info = _shape_prior("donor7", volume, prior)
+        shape, info = _shape_prior("donor7", volume, prior, schema_default("ingest"))
         assert shape is None and "no reference level within 1 of 'donor7'" in info["reason"]
         assert info["same_scan_as_reference"] is False

@@ -47,6 +47,7 @@ rule segment:
         label_dilation_mm=config["segmentation"]["label_dilation_mm"],
         strict=config["segmentation"]["strict"],
         prior=lambda wc: config["segmentation"]["prior"] if shape_prior_files(wc) else None,
+        ingest=lambda wc: config["ingest"] if shape_prior_files(wc) else None,
     log:
         "results/logs/segment/{level}.log",
     benchmark:

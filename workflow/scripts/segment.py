@@ -21,5 +21,6 @@ with rule_logging(snakemake.log[0]):
         strict=snakemake.params.strict,
         volume_path=snakemake.input.volume,
         prior=snakemake.params.prior,
+        ingest=snakemake.params.ingest,
         threads=snakemake.threads,
     )

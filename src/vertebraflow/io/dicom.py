@@ -63,9 +63,8 @@ PLANE_ATOL = 1e-4                             # pixel spacing (mm) / direction c
 TABLE_FIELDS = (("slices", "slice_count"),)
 
 
-def read_series(folder, series_uid=None, resample_uneven=False, workers=1, correct_tilt=False,
-                max_slice_mb=checks.DEFAULT_MAX_SLICE_MB, max_series_mb=checks.DEFAULT_MAX_SERIES_MB,
-                keep_description=False):
+def read_series(folder, series_uid=None, *, resample_uneven, correct_tilt, max_slice_mb, max_series_mb,
+                keep_description, workers=1):
     """Read one CT series from ``folder`` as a HU volume with patient geometry.
 
     Parameters
@@ -77,18 +76,22 @@ def read_series(folder, series_uid=None, resample_uneven=False, workers=1, corre
         SeriesInstanceUID to read when the folder holds several series.
     resample_uneven : bool
         Resample a stack with uneven gaps (e.g. a missing slice) onto a uniform
-        grid along the slice normal instead of refusing it (module docstring).
+        grid along the slice normal instead of refusing it (module docstring; config
+        ``ingest.resample_uneven_slices``).
+    correct_tilt : bool
+        Resample a gantry-tilted (sheared) stack onto an orthogonal grid instead of
+        refusing it (``vertebraflow.io.dicom_stack.correct_tilt``; config ``ingest.correct_gantry_tilt``).
+    max_slice_mb, max_series_mb : float
+        Limits on one file's declared decoded pixels and on the series' HU volume
+        (MB), checked before anything is decoded (``vertebraflow.io.dicom_checks``; config
+        ``ingest.max_slice_mb`` and ``ingest.max_series_mb``, the latter resolved to a number
+        by the ingest stage).
+    keep_description : bool
+        Copy the free-text SeriesDescription into the geometry (off: de-identification;
+        config ``ingest.keep_series_description``).
     workers : int
         Processes decoding compressed slices (JPEG 2000 decoding holds the GIL, so
         threads would not help); 1 decodes in this process.
-    correct_tilt : bool
-        Resample a gantry-tilted (sheared) stack onto an orthogonal grid instead of
-        refusing it (``vertebraflow.io.dicom_stack.correct_tilt``).
-    max_slice_mb, max_series_mb : float
-        Limits on one file's declared decoded pixels and on the series' HU volume
-        (MB), checked before anything is decoded (``vertebraflow.io.dicom_checks``).
-    keep_description : bool
-        Copy the free-text SeriesDescription into the geometry (off: de-identification).
 
     Returns
     -------
@@ -237,7 +240,7 @@ def _peak_voxels(stack, rows, cols):
 # --- helpers -----------------------------------------------------------------
 
 
-def _scan(folder, max_slice_mb=checks.DEFAULT_MAX_SLICE_MB):
+def _scan(folder, max_slice_mb):
     """Headers (no pixels) of every DICOM image object directly in ``folder``, each within the size limit."""
     if not folder.is_dir():
         raise DicomError(f"{folder}: DICOM folder does not exist (expected a directory of CT slices)")
@@ -273,7 +276,7 @@ def _scan(folder, max_slice_mb=checks.DEFAULT_MAX_SLICE_MB):
     return headers
 
 
-def _select_series(folder, headers, series_uid, keep_description=False):
+def _select_series(folder, headers, series_uid, keep_description):
     """The files of one SeriesInstanceUID; refuses to pick among several itself."""
     series = {}
     for path, ds in headers:
@@ -289,7 +292,7 @@ def _select_series(folder, headers, series_uid, keep_description=False):
     return uid, series[uid]
 
 
-def _describe(series, keep_description=False):
+def _describe(series, keep_description):
     """One line per series: technical fields only, the free-text description only if asked for."""
     lines = []
     for uid, files in series.items():

@@ -41,7 +41,6 @@ INGEST_MIN_MEMORY_MB = 2000
 # Lossless JPEG 2000 / JPEG-LS CT slices are ~3x smaller than their pixels (docs/tuning.md):
 # the decoded volume of a series is taken as up to 3.5 x its files.
 MAX_COMPRESSION = 3.5
-DEFAULT_MAX_SLICE_MB = 64.0        # one file's decoded pixels (a 4096 x 4096 16-bit slice is 33.6 MB)
 
 
 def ingest_memory_mb(files_mb):
@@ -55,6 +54,8 @@ def series_limit_mb(memory_mb):
     return max(0.0, (float(memory_mb) - INGEST_BASE_MB) / INGEST_PER_VOLUME_MB)
 
 
+#: What a job with the ingest rule's least memory holds: the series limit for config
+#: ``ingest.max_series_mb: null`` when the job's memory is not known (derived, not a configured value).
 DEFAULT_MAX_SERIES_MB = series_limit_mb(INGEST_MIN_MEMORY_MB)
 
 

@@ -44,8 +44,7 @@ class Stack:
     warnings: list = field(default_factory=list)
 
 
-def check_stack(folder, files, ipp, normal, row_cos, col_cos, spacing_yx, resample_uneven=False,
-                correct_tilt=False):
+def check_stack(folder, files, ipp, normal, row_cos, col_cos, spacing_yx, *, resample_uneven, correct_tilt):
     """Sort slices along ``normal`` and check the stack; a DicomError lists every problem found.
 
     ``spacing_yx`` is PixelSpacing (dy, dx). Returns a :class:`Stack`; ``uneven`` and

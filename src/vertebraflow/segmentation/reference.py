@@ -54,12 +54,13 @@ def complete_levels(label_map, labels):
     return {lv: lab for lv, lab in labels.items() if lab in present and lab not in faces}
 
 
-def choose_level(level, available, exclude=None, max_apart=1):
+def choose_level(level, available, exclude=None, *, max_apart):
     """The reference level for ``level``: itself, else the nearest in anatomical order (ties: the caudal one).
 
     ``exclude`` is a level never chosen (the row's own level when the row is the reference
     scan).  None when ``level`` is no anatomical name or nothing lies within ``max_apart``
-    levels: a lumbar reference is no shape for a cervical vertebra.
+    levels (config ``segmentation.prior.max_levels_apart``): a lumbar reference is no shape
+    for a cervical vertebra.
     """
     try:
         here = level_order(level)
@@ -90,22 +91,23 @@ def same_scan(volume, reference_ct):
     return bool(np.all(start < np.array(reference_ct.GetSize())) and np.all(start + size > 0))
 
 
-def read_reference_ct(path):
-    """The reference CT: a DICOM folder (read as ingest does) or a volume file SimpleITK reads (NIfTI, NRRD)."""
+def read_reference_ct(path, series_options):
+    """The reference CT: a DICOM folder (read as ingest does: ``series_options`` are
+    :func:`~vertebraflow.io.dicom.read_series`' keywords) or a volume file SimpleITK reads (NIfTI, NRRD)."""
     path = Path(path)
     if path.is_dir():
-        return read_series(path)[0]
+        return read_series(path, **series_options)[0]
     if not path.is_file():
         raise SegmentationError(f"shape prior: reference CT {path} not found (a DICOM folder or a volume file)")
     return sitk.ReadImage(str(path))
 
 
-def shape_prior_for(level, volume, ct_path, label_map_path, labels_tsv, max_apart=1):
+def shape_prior_for(level, volume, ct_path, label_map_path, labels_tsv, *, max_apart, series_options):
     """(ShapePrior or None, info): the reference vertebra for ``level`` of the row whose HU volume is ``volume``.
 
-    ``info`` records the reference files, the chosen level and label, and why none was chosen.
+    ``max_apart`` as :func:`choose_level`; ``series_options`` as :func:`read_reference_ct`. ``info`` records the reference files, the chosen level and label, and why none was chosen.
     """
-    ct = read_reference_ct(ct_path)
+    ct = read_reference_ct(ct_path, series_options)
     label_map = sitk.ReadImage(str(label_map_path))
     usable = complete_levels(label_map, reference_labels(labels_tsv))
     circular = same_scan(volume, ct)

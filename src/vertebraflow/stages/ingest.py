@@ -21,13 +21,11 @@ def ingest(folder, volume_path, geometry_path, *, resample_uneven_slices, correc
     slices. ``max_series_mb`` (None) bounds the HU volume by what ``memory_mb`` (the job's
     declared memory) holds.
     """
-    if max_series_mb is None:
-        max_series_mb = dicom_checks.series_limit_mb(memory_mb) if memory_mb else dicom_checks.DEFAULT_MAX_SERIES_MB
     t0 = time.perf_counter()
-    image, geometry = read_series(folder, series_uid=series_uid, resample_uneven=bool(resample_uneven_slices),
-                                  workers=int(threads), correct_tilt=bool(correct_gantry_tilt),
-                                  max_slice_mb=float(max_slice_mb), max_series_mb=float(max_series_mb),
-                                  keep_description=bool(keep_series_description))
+    image, geometry = read_series(folder, series_uid=series_uid, workers=int(threads), **read_options(
+        resample_uneven_slices=resample_uneven_slices, correct_gantry_tilt=correct_gantry_tilt,
+        keep_series_description=keep_series_description, max_slice_mb=max_slice_mb, max_series_mb=max_series_mb,
+        memory_mb=memory_mb))
     geometry["seconds"] = time.perf_counter() - t0
     try:
         with io.all_or_none(volume_path, geometry_path):
@@ -36,3 +34,15 @@ def ingest(folder, volume_path, geometry_path, *, resample_uneven_slices, correc
     except OSError as exc:
         raise OSError(exc.errno, f"ingest: {exc.strerror}") from exc
     log.info("ingested %d slices %s from %s", geometry["slice_count"], geometry["size"], folder)
+
+
+def read_options(*, resample_uneven_slices, correct_gantry_tilt, keep_series_description, max_slice_mb,
+                 max_series_mb, memory_mb=None):
+    """:func:`~vertebraflow.io.dicom.read_series`' keywords from config ``ingest.*``, so every DICOM series
+    the workflow reads (a row's scan, the shape prior's reference) is read alike. ``max_series_mb`` None is
+    what ``memory_mb`` (a job's declared memory) holds, or the ingest rule's least memory when unknown."""
+    if max_series_mb is None:
+        max_series_mb = dicom_checks.series_limit_mb(memory_mb) if memory_mb else dicom_checks.DEFAULT_MAX_SERIES_MB
+    return {"resample_uneven": bool(resample_uneven_slices), "correct_tilt": bool(correct_gantry_tilt),
+            "max_slice_mb": float(max_slice_mb), "max_series_mb": float(max_series_mb),
+            "keep_description": bool(keep_series_description)}

@@ -9,6 +9,7 @@ import SimpleITK as sitk
 from vertebraflow import io
 from vertebraflow.segmentation import SegmentationError, region, segment_vertebra, segmentation_table, table_totals
 from vertebraflow.segmentation.reference import shape_prior_for
+from vertebraflow.stages.ingest import read_options
 
 log = logging.getLogger("vertebraflow")
 
@@ -29,17 +30,18 @@ def make_roi(volume_path, roi_path, *, margin_mm, label_map=None, label=None, cr
 
 def segment(roi_path, binary_path, multilevel_path, mask_path, table_path, summary_path, level, *, resample_mm,
             levels, bone_classes, label_dilation_mm, strict, label_map=None, label=None, crop_mm=None, seed_mm=None,
-            volume_path=None, prior=None, threads=1):
+            volume_path=None, prior=None, ingest=None, threads=1):
     """ROI -> binary and multilevel Otsu masks, the isolated vertebra, per-slice areas, summary with quality flags.
 
     The keyword values are config ``resample_mm`` and ``segmentation.*``. ``strict`` refuses
     a vertebra with quality flags instead of warning; either way the flags are in the summary
     and the job log. ``prior`` (config ``segmentation.prior``, crop-box and whole-scan rows)
     names the reference whose vertebra is registered onto the region; ``volume_path`` (the
-    row's HU volume) tells whether the row is the reference scan itself (:func:`_shape_prior`).
+    row's HU volume) tells whether the row is the reference scan itself (:func:`_shape_prior`);
+    ``ingest`` (config ``ingest``, given with ``prior``) is how a DICOM reference CT is read.
     """
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(max(1, int(threads)))
-    shape, prior_info = _shape_prior(level, volume_path, prior) if prior else (None, None)
+    shape, prior_info = _shape_prior(level, volume_path, prior, ingest) if prior else (None, None)
     result = segment_vertebra(
         io.read_image(roi_path), label_map=io.read_image(label_map) if label_map is not None else None,
         label=label, box_mm=crop_mm, seed_mm=seed_mm, spacing_mm=resample_mm, levels=levels,
@@ -62,7 +64,7 @@ def segment(roi_path, binary_path, multilevel_path, mask_path, table_path, summa
     log.info("segmentation %s", {k: v for k, v in summary.items() if not isinstance(v, (list, dict))})
 
 
-def _shape_prior(level, volume_path, prior):
+def _shape_prior(level, volume_path, prior, ingest):
     """(ShapePrior or None, what was chosen and why) for a crop-box or whole-scan row.
 
     ``prior["use"]`` ``always`` refuses a row without a reference level (a name that is no
@@ -70,7 +72,8 @@ def _shape_prior(level, volume_path, prior):
     """
     t0 = time.perf_counter()
     shape, info = shape_prior_for(level, io.read_image(volume_path), prior["ct"], prior["label_map"],
-                                  prior["labels"], max_apart=prior["max_levels_apart"])
+                                  prior["labels"], max_apart=prior["max_levels_apart"],
+                                  series_options=read_options(**ingest))
     if shape is None and prior["use"] == "always":
         raise SegmentationError(f"{level}: segmentation.prior.use is 'always' but {info['reason']}")
     info["reference_seconds"] = time.perf_counter() - t0
