@@ -37,7 +37,7 @@ import SimpleITK as sitk  # noqa: E402
 
 from ct_variants import (LUMBAR_LABELS as LEVELS, contrast_aorta, label_box, leave_one_out_prior,  # noqa: E402
                          neighbour_fraction, osteoporotic, severe, water_bath, write_series)
-from conftest import INGEST, MARCHING_CUBES  # noqa: E402
+from conftest import INGEST, MARCHING_CUBES, SEGMENTATION  # noqa: E402
 from vertebraflow.geometry import mesh  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.io.dicom import read_series  # noqa: E402
@@ -84,7 +84,7 @@ def run(roi, kwargs, labels, level):
     label = LEVELS[level]
     t0 = time.perf_counter()
     try:
-        res = segment_vertebra(roi, **kwargs)
+        res = segment_vertebra(roi, **kwargs, **SEGMENTATION)
     except SegmentationError as exc:  # a refusal is a result too: the row says why
         return {"dice": float("nan"), "neighbour_pct": float("nan"), "genus": -1, "quality": f"error: {exc}",
                 "seconds": time.perf_counter() - t0}

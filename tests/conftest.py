@@ -148,3 +148,10 @@ def ingest_options(**overrides):
 
 #: ``read_series`` keywords of the workflow's default ingest.
 INGEST = ingest_options()
+
+
+#: ``segment_vertebra`` keywords with the workflow's values (config ``resample_mm`` and ``segmentation``).
+SEGMENTATION = {"spacing_mm": schema_default("resample_mm"),
+                **{k: schema_default("segmentation", k) for k in ("levels", "bone_classes", "label_dilation_mm")}}
+#: ``threshold_masks`` keywords with the workflow's values (config ``segmentation.levels``, ``bone_classes``).
+THRESHOLDS = {"n_levels": SEGMENTATION["levels"], "bone_classes": SEGMENTATION["bone_classes"]}

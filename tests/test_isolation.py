@@ -17,7 +17,7 @@ from vertebraflow.io.dicom import read_series
 from vertebraflow.segmentation import crop_to_box, crop_to_label, dice, dice_against_label, segment_vertebra
 from vertebraflow.segmentation.region import patient_aligned
 
-from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
+from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES, SEGMENTATION
 from ct_variants import label_box, neighbour_fraction, osteoporotic, water_bath, write_series
 
 pytestmark = pytest.mark.slow     # CT variants written as DICOM and segmented whole: minutes
@@ -44,7 +44,7 @@ def resliced(ct, tmp_path_factory):
 
 def _label_mode(image, labels, level):
     return segment_vertebra(crop_to_label(image, labels, LUMBAR_LABEL[level], 10.0), label_map=labels,
-                            label=LUMBAR_LABEL[level])
+                            label=LUMBAR_LABEL[level], **SEGMENTATION)
 
 
 def _genus(mask):
@@ -69,7 +69,7 @@ def test_osteoporotic_noisy_scan_keeps_a_solid_body(ct, ct_osteoporotic, labels,
 def test_crop_box_separates_the_vertebra_from_its_neighbours(ct, labels, level):
     """Boxes of the label's bounding box + 8 mm hold parts of both neighbours; only the vertebra is kept."""
     box = label_box(labels, LUMBAR_LABEL[level], 8.0)
-    res = segment_vertebra(crop_to_box(ct, box), box_mm=box)
+    res = segment_vertebra(crop_to_box(ct, box), box_mm=box, **SEGMENTATION)
     assert res.summary["mode"] == "box" and res.summary["separation"]["separated"]
     # Goal 0.85; L1 reaches 0.849 (its low-density cortex is thin at the multilevel cut), the others 0.85-0.91
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL[level]) >= 0.845
@@ -80,7 +80,7 @@ def test_crop_box_separates_the_vertebra_from_its_neighbours(ct, labels, level):
 def test_box_without_separation_keeps_neighbours_glued(ct, labels):
     """The measure above can fail: the raw threshold in the same box holds 20 %+ of neighbour bone."""
     box = label_box(labels, LUMBAR_LABEL["L3"], 8.0)
-    res = segment_vertebra(crop_to_box(ct, box), box_mm=box)
+    res = segment_vertebra(crop_to_box(ct, box), box_mm=box, **SEGMENTATION)
     assert neighbour_fraction(res.multilevel, labels, LUMBAR_LABEL["L3"]) > 0.2
 
 
@@ -92,7 +92,7 @@ def test_seed_picks_the_neighbour_in_the_same_box(ct, labels):
     zyx = np.argwhere(body)
     front = zyx[zyx[:, 1] < np.percentile(zyx[:, 1], 30)].mean(axis=0)  # anterior part: the body
     seed = labels.TransformContinuousIndexToPhysicalPoint(front[::-1].tolist())
-    res = segment_vertebra(crop_to_box(ct, box), box_mm=box, seed_mm=seed)
+    res = segment_vertebra(crop_to_box(ct, box), box_mm=box, seed_mm=seed, **SEGMENTATION)
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL["L4"]) >= 0.8  # the whole of L3 is a neighbour here
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL["L3"]) < 0.15  # only parts of its arch
 
@@ -101,7 +101,7 @@ def test_one_vertebra_alone_in_a_water_bath(ct, labels, tmp_path):
     """The paper's cadaveric case: no label, no box; the largest bone object is the vertebra."""
     folder = write_series(water_bath(ct, labels, LUMBAR_LABEL["L3"]), tmp_path / "bath", TEMPLATE)
     scan = read_series(folder, **INGEST)[0]
-    res = segment_vertebra(scan)
+    res = segment_vertebra(scan, **SEGMENTATION)
     assert res.summary["mode"] == "whole"
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL["L3"]) >= 0.85
     assert _genus(res.mask) in (1, 2) and res.flags == []
@@ -116,8 +116,9 @@ def test_slice_orientation_does_not_change_the_mask(resliced, labels, orientatio
                                   sitk.GetArrayFromImage(patient_aligned(axial)))
     label = LUMBAR_LABEL["L3"]
     box = label_box(labels, label, 8.0)
-    for run in (lambda im: segment_vertebra(crop_to_label(im, labels, label, 10.0), label_map=labels, label=label),
-                lambda im: segment_vertebra(crop_to_box(im, box), box_mm=box)):
+    for run in (lambda im: segment_vertebra(crop_to_label(im, labels, label, 10.0), label_map=labels, label=label,
+                                            **SEGMENTATION),
+                lambda im: segment_vertebra(crop_to_box(im, box), box_mm=box, **SEGMENTATION)):
         a, b = run(axial), run(other)
         on_a = sitk.Resample(b.mask, a.mask, sitk.Transform(), sitk.sitkNearestNeighbor, 0)
         assert dice(a.mask, on_a) >= 0.98
@@ -147,7 +148,7 @@ def test_flags_a_hollow_body_and_a_box_that_cuts_the_vertebra(ct, labels):
     tight = label_box(labels, label, 8.0)
     zc = 0.5 * (tight[4] + tight[5])
     tight[4], tight[5] = zc - 8.0, zc + 8.0
-    cut = segment_vertebra(crop_to_box(ct, tight), box_mm=tight)
+    cut = segment_vertebra(crop_to_box(ct, tight), box_mm=tight, **SEGMENTATION)
     assert {"superior", "inferior"} <= set(cut.summary["faces_touched"])
     assert any("touches" in f for f in cut.flags)
     # volume far from the label's

@@ -15,7 +15,7 @@ from vertebraflow.io.dicom import read_series
 from vertebraflow.meshing import marching_cubes as surface
 from vertebraflow.segmentation import crop_to_box, dice_against_label, segment_vertebra
 
-from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES
+from conftest import INGEST, LUMBAR_DICOM, LUMBAR_LABEL, MARCHING_CUBES, SEGMENTATION
 from ct_variants import (contrast_aorta, label_box, leave_one_out_prior, neighbour_fraction, osteoporotic, severe,
                          water_bath, write_series)
 
@@ -40,7 +40,7 @@ def _genus(mask):
 
 def _whole(image, labels, level, folder, prior=None, medium="water", orientation="axial"):
     scan = _as_dicom(water_bath(image, labels, LUMBAR_LABEL[level], medium=medium), folder, orientation)
-    return segment_vertebra(scan, prior=prior)
+    return segment_vertebra(scan, prior=prior, **SEGMENTATION)
 
 
 @pytest.mark.parametrize("level", LEVELS)
@@ -56,7 +56,8 @@ def test_osteoporotic_vertebra_alone_in_water_with_a_prior(ct, ct_osteoporotic, 
 def test_osteoporotic_crop_box_with_a_prior(ct, ct_osteoporotic, labels, level):
     """Box = label box + 8 mm on the osteoporotic CT: Dice >= 0.86 (goal 0.83), <= 2 % in a neighbour's label."""
     box = label_box(labels, LUMBAR_LABEL[level], 8.0)
-    res = segment_vertebra(crop_to_box(ct_osteoporotic, box), box_mm=box, prior=leave_one_out_prior(ct, labels, level))
+    res = segment_vertebra(crop_to_box(ct_osteoporotic, box), box_mm=box, prior=leave_one_out_prior(ct, labels, level),
+                           **SEGMENTATION)
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL[level]) >= 0.86
     assert neighbour_fraction(res.mask, labels, LUMBAR_LABEL[level]) <= 0.02
     assert res.summary["body_solidity"] >= 0.85
@@ -99,7 +100,8 @@ def test_contrast_filled_aorta_stays_out(ct, labels, tmp_path):
     scan = _as_dicom(contrast_aorta(ct, labels), tmp_path)
     box = label_box(labels, LUMBAR_LABEL["L3"], 8.0)
     tube = _image_like((sitk.GetArrayFromImage(scan) - sitk.GetArrayFromImage(ct)) != 0, ct)
-    res = segment_vertebra(crop_to_box(scan, box), box_mm=box, prior=leave_one_out_prior(ct, labels, "L3"))
+    res = segment_vertebra(crop_to_box(scan, box), box_mm=box, prior=leave_one_out_prior(ct, labels, "L3"),
+                           **SEGMENTATION)
     assert dice_against_label(res.mask, labels, LUMBAR_LABEL["L3"]) >= 0.89
     on_mask = sitk.GetArrayFromImage(sitk.Resample(tube, res.mask, sitk.Transform(), sitk.sitkLinear, 0.0,
                                                    sitk.sitkFloat32)) > 0.5

@@ -19,6 +19,8 @@ from skimage.filters import threshold_multiotsu, threshold_otsu
 from vertebraflow import segmentation as S
 from vertebraflow.segmentation import morphology, region
 
+from conftest import SEGMENTATION, THRESHOLDS
+
 DATA = Path(__file__).resolve().parents[1] / "data" / "ct"
 L3 = 29
 
@@ -305,9 +307,9 @@ def test_air_only_region_raises(lumbar):
     ct, _ = lumbar
     air = S.crop_to_box(ct, (-185, -150, -311, -280, 95, 140))  # outside the patient
     with pytest.raises(S.SegmentationError, match="threshold found no bone"):
-        S.threshold_masks(air)
+        S.threshold_masks(air, **THRESHOLDS)
     with pytest.raises(S.SegmentationError, match="threshold found no bone"):
-        S.threshold_masks(air, air_hu=None)
+        S.threshold_masks(air, **THRESHOLDS, air_hu=None)
 
 
 def test_region_without_bone_raises_naming_it(lumbar):
@@ -315,14 +317,14 @@ def test_region_without_bone_raises_naming_it(lumbar):
     air = S.crop_to_box(ct, (-185, -150, -311, -280, 95, 140))  # outside the patient
     for kwargs in ({}, {"box_mm": (-185, -150, -311, -280, 95, 140)}):
         with pytest.raises(S.SegmentationError, match=r"threshold found no bone in region x -18\d"):
-            S.segment_vertebra(air, **kwargs)
+            S.segment_vertebra(air, **kwargs, **SEGMENTATION)
 
 
 @pytest.mark.parametrize("spacing", [None, 1.0])
 def test_l3_isolated_mask_matches_reference_label(lumbar, spacing):
     ct, lab = lumbar
     roi = S.crop_to_label(ct, lab, L3, 10.0)
-    res = S.segment_vertebra(roi, label_map=lab, label=L3, spacing_mm=spacing)
+    res = S.segment_vertebra(roi, label_map=lab, label=L3, **{**SEGMENTATION, "spacing_mm": spacing})
     mask = res.mask
     other = S.label_on_grid(lab, mask)
     other = (other != 0) & (other != L3)
@@ -342,7 +344,7 @@ def test_l3_isolated_mask_matches_reference_label(lumbar, spacing):
 def test_isolate_thoracic_cuts_ribs():
     ct = _read_series(DATA / "thoracic_ct_dicom")
     box = (-95.0, 95.0, -165.0, -40.0, -801.5, -775.5)  # wide: ribs inside on both sides
-    res = S.segment_vertebra(S.crop_to_box(ct, box), box_mm=box)
+    res = S.segment_vertebra(S.crop_to_box(ct, box), box_mm=box, **SEGMENTATION)
     img = res.mask
     x = sitk.GetArrayViewFromImage(img) > 0
     raw = sitk.GetArrayViewFromImage(res.binary) > 0

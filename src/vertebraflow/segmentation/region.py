@@ -72,8 +72,9 @@ def label_box_mm(label_map, label):
     return box_of_index_range(label_map, zyx.min(axis=0)[::-1], zyx.max(axis=0)[::-1])  # x, y, z index
 
 
-def crop_to_label(image, label_map, label, margin_mm=10.0):
-    """Crop ``image`` to the bounding box of one label plus a margin (Otsu needs soft tissue too)."""
+def crop_to_label(image, label_map, label, margin_mm):
+    """Crop ``image`` to the bounding box of one label plus ``margin_mm`` (config ``roi.margin_mm``; Otsu needs
+    soft tissue too)."""
     if margin_mm < 0:
         raise SegmentationError(f"margin_mm must be >= 0, got {margin_mm}")
     box = label_box_mm(label_map, label) + np.array([-1, 1, -1, 1, -1, 1]) * float(margin_mm)

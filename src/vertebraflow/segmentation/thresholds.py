@@ -192,7 +192,7 @@ def multilevel_otsu_thresholds(values, n_thresholds, bins=None):
     return otsu_thresholds_from_histogram(counts, centers, n_thresholds)
 
 
-def threshold_masks(roi_image, n_levels=5, bone_classes=3, *, threshold_image=None, air_hu=AIR_HU,
+def threshold_masks(roi_image, *, n_levels, bone_classes, threshold_image=None, air_hu=AIR_HU,
                     min_bone_hu=MIN_BONE_HU):
     """Binary-Otsu and multilevel-Otsu bone masks of a region around one vertebra.
 
@@ -206,9 +206,9 @@ def threshold_masks(roi_image, n_levels=5, bone_classes=3, *, threshold_image=No
         CT in HU, cropped around the vertebra (and possibly resampled); the masks
         are made on this grid.
     n_levels : int
-        Number of multilevel Otsu thresholds (the paper's 5 levels: 6 classes).
+        Number of multilevel Otsu thresholds (config ``segmentation.levels``; the paper's 5: 6 classes).
     bone_classes : int
-        How many of the brightest classes count as bone; the multilevel mask is
+        How many of the brightest classes count as bone (config ``segmentation.bone_classes``); the multilevel mask is
         ``HU > thresholds[n_levels - bone_classes]`` (3 of 6 classes is the bone around
         a lumbar vertebra: docs/tuning.md).
     threshold_image : SimpleITK.Image, optional

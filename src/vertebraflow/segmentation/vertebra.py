@@ -62,13 +62,15 @@ def mode_of(label_map=None, box_mm=None):
     return "box" if box_mm is not None else "whole"
 
 
-def segment_vertebra(native, *, label_map=None, label=None, box_mm=None, seed_mm=None, spacing_mm=1.0,
-                     levels=5, bone_classes=3, label_dilation_mm=3.0, prior=None):
+def segment_vertebra(native, *, spacing_mm, levels, bone_classes, label_dilation_mm, label_map=None, label=None,
+                     box_mm=None, seed_mm=None, prior=None):
     """Threshold a region (binary and multilevel Otsu) and isolate one solid vertebra in it.
 
     ``native`` is the region cropped from the CT on its own grid (the ``roi`` stage);
     thresholds come from its voxels (interpolation invents in-between HU values), the
-    masks are made on the patient-aligned working grid of ``spacing_mm``.  The mode
+    masks are made on the patient-aligned working grid of ``spacing_mm`` (config
+    ``resample_mm``; ``levels``, ``bone_classes``, ``label_dilation_mm``: config
+    ``segmentation.*``).  The mode
     follows the inputs (:func:`mode_of`); ``seed_mm`` (box mode) is an LPS point in or
     near the wanted vertebra's body, default the box centre.  ``prior`` (a
     :class:`.prior.ShapePrior`, box and whole modes) is a reference vertebra registered
