@@ -1,11 +1,12 @@
 """Stiffness, apparent modulus and a strength estimate from one linear compression solution.
 
 Strength criterion (a linear-solution criterion of the Pistoia type): the load at which a
-set fraction of the bone's volume (default 2 %, Pistoia et al. 2002, Bone 30:842, who
-used 2 % of the bone tissue beyond 0.7 % strain for the distal radius) exceeds its yield
-strain. Here the strain is the element's principal strain against the apparent yield
-strains of vertebral trabecular bone, 0.77 % in compression and 0.70 % in tension
-(Morgan and Keaveny 2001, J Biomech 34:569), which do not depend on density, so one
+set fraction of the bone's volume (config ``virtual_test.critical_fraction``, 2 % by
+default, Pistoia et al. 2002, Bone 30:842, who used 2 % of the bone tissue beyond 0.7 %
+strain for the distal radius) exceeds its yield strain. Here the strain is the element's
+principal strain against the apparent yield strains of vertebral trabecular bone (config
+``virtual_test.yield_strain_*``, by default 0.77 % in compression and 0.70 % in tension:
+Morgan and Keaveny 2001, J Biomech 34:569), which do not depend on density, so one
 threshold serves every element. The solution is linear: every strain scales with the
 load, element ``e`` yields at ``F / r_e`` with ``r_e`` = its largest
 strain-to-yield ratio at the solved load ``F``, and the strength is ``F / r*`` with
@@ -15,24 +16,19 @@ from __future__ import annotations
 
 import numpy as np
 
-#: defaults (also the config schema's, section ``virtual_test``)
-YIELD_COMPRESSION = 0.0077
-YIELD_TENSION = 0.0070
-CRITICAL_FRACTION = 0.02
-
 
 def principal_strains(tensors):
     """(K, 3) principal strains, ascending (most compressive first), of (K, 3, 3) tensors."""
     return np.linalg.eigvalsh(np.asarray(tensors, dtype=np.float64))
 
 
-def yield_ratio(tensors, yield_compression=YIELD_COMPRESSION, yield_tension=YIELD_TENSION):
+def yield_ratio(tensors, yield_compression, yield_tension):
     """Per element: max(-e_min / yield_compression, e_max / yield_tension), >= 0."""
     p = principal_strains(tensors)
     return np.maximum(np.maximum(-p[:, 0] / yield_compression, p[:, 2] / yield_tension), 0.0)
 
 
-def strength(force_n, ratio, volumes, fraction=CRITICAL_FRACTION):
+def strength(force_n, ratio, volumes, fraction):
     """The load at which ``fraction`` of the volume has ``ratio * load / force_n >= 1``."""
     ratio = np.asarray(ratio, dtype=np.float64)
     volumes = np.asarray(volumes, dtype=np.float64)
@@ -47,8 +43,8 @@ def strength(force_n, ratio, volumes, fraction=CRITICAL_FRACTION):
     return float(force_n / r)
 
 
-def summarise(force_vector, superior, displacement_mm, tensors, volumes, body, height_mm,
-              yield_compression=YIELD_COMPRESSION, yield_tension=YIELD_TENSION, fraction=CRITICAL_FRACTION):
+def summarise(force_vector, superior, displacement_mm, tensors, volumes, body, height_mm, *,
+              yield_compression, yield_tension, fraction):
     """Stiffness (N/mm), strength (N), apparent modulus (MPa) and the strain figures.
 
     ``force_vector``: total reaction (N) on the displaced (superior) plate; ``tensors``
