@@ -40,10 +40,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
-from bench_virtual_test import level_model  # noqa: E402
+from bench_virtual_test import LAW, MATERIAL, level_model  # noqa: E402
 from vertebraflow import io  # noqa: E402
 from vertebraflow.fe import calculix, compression, export as fe, regions  # noqa: E402
-from vertebraflow.fe.material import MaterialLaw, map_material  # noqa: E402
+from vertebraflow.fe.material import map_material  # noqa: E402
 from vertebraflow.geometry.mesh import is_closed_manifold, orient_outward  # noqa: E402
 from vertebraflow.geometry.topology import compact  # noqa: E402
 from vertebraflow.geometry.tets import orient_tets, tet_volumes  # noqa: E402
@@ -102,8 +102,10 @@ def remeshed(results, level, max_volume=None, plates=False):
     std = Path(results) / "standard" / level
     v, f = plate_surface(std, level) if plates else io.read_ply(std / "cdt_surface.ply")
     nodes, tets = tetrahedralize(v, f, max_volume=max_volume)
-    mat = map_material(nodes, tets, io.read_image(std / "volume.nii.gz"), MaterialLaw())
-    model = fe.assemble([fe.FEPart(level, nodes, tets, mat["modulus_mpa"], mat["density_g_cm3"])])
+    mat = map_material(nodes, tets, io.read_image(std / "volume.nii.gz"), LAW,
+                       points_per_edge=MATERIAL["points_per_edge"])
+    model = fe.assemble([fe.FEPart(level, nodes, tets, mat["modulus_mpa"], mat["density_g_cm3"])],
+                        n_bins=MATERIAL["bins"], spacing=MATERIAL["bin_spacing"], poisson_ratio=LAW.poisson_ratio)
     reg = regions.vertebra_regions(nodes, tets, read_points(std / "landmarks.csv"), level)
     return compression.add_regions(model, level, reg), reg
 

@@ -55,6 +55,8 @@ COLUMNS = ["experiment", "level", "element_type", "elements", "stiffness_n_per_m
            "strength_1pct_n", "strength_5pct_n", "apparent_modulus_mpa", "relative_to_default", "expected_ratio",
            "superior_nodes", "inferior_nodes", "solve_seconds", "total_seconds"]
 Z = np.array([0.0, 0.0, 1.0])
+MATERIAL = schema_defaults()["material"]   # the workflow's material section
+LAW = MaterialLaw.from_config(MATERIAL)
 
 
 def level_model(results, level, law=None, volume=None):
@@ -62,9 +64,11 @@ def level_model(results, level, law=None, volume=None):
     std = Path(results) / "standard" / level
     nodes, tets, mat = read_material_vtu(std / "material.vtu")
     if law is not None:
-        mat = map_material(nodes, tets, io.read_image(volume or std / "volume.nii.gz"), law)
+        mat = map_material(nodes, tets, io.read_image(volume or std / "volume.nii.gz"), law,
+                           points_per_edge=MATERIAL["points_per_edge"])
     model = fe.assemble([fe.FEPart(level, nodes, tets, mat["modulus_mpa"], mat["density_g_cm3"])],
-                        poisson_ratio=(law or MaterialLaw()).poisson_ratio)
+                        n_bins=MATERIAL["bins"], spacing=MATERIAL["bin_spacing"],
+                        poisson_ratio=(law or LAW).poisson_ratio)
     reg = regions.vertebra_regions(nodes, tets, read_points(std / "landmarks.csv"), level)
     return compression.add_regions(model, level, reg), reg
 
@@ -119,7 +123,7 @@ def run_level(args, level, workdir, rows):
         rows.append({"experiment": name, "level": level, **out, "relative_to_default": out["stiffness_n_per_mm"] / k0})
     if "calibration" not in args.skip and not args.only:
         for factor in (0.8, 1.2):
-            law = MaterialLaw(slope_g_cm3_per_hu=0.0008 * factor)
+            law = replace(LAW, slope_g_cm3_per_hu=LAW.slope_g_cm3_per_hu * factor)
             m, _ = level_model(args.results, level, law=law)
             out = solve(m, level, axis, h, args.threads, workdir)
             rows.append({"experiment": f"slope_x{factor:g}", "level": level, **out,

@@ -155,3 +155,20 @@ SEGMENTATION = {"spacing_mm": schema_default("resample_mm"),
                 **{k: schema_default("segmentation", k) for k in ("levels", "bone_classes", "label_dilation_mm")}}
 #: ``threshold_masks`` keywords with the workflow's values (config ``segmentation.levels``, ``bone_classes``).
 THRESHOLDS = {"n_levels": SEGMENTATION["levels"], "bone_classes": SEGMENTATION["bone_classes"]}
+
+
+def material_law(**overrides):
+    """The workflow's ``MaterialLaw`` (config ``material`` with the schema's defaults), fields replaced by
+    ``overrides`` (checked again)."""
+    import dataclasses
+
+    from vertebraflow.fe.material import MaterialLaw
+
+    return dataclasses.replace(MaterialLaw.from_config(schema_material()), **overrides)
+
+
+#: ``fe.assemble`` keywords with the workflow's values (config ``material.bins``, ``bin_spacing``, ``poisson_ratio``).
+ASSEMBLE = {"n_bins": schema_default("material", "bins"), "spacing": schema_default("material", "bin_spacing"),
+            "poisson_ratio": schema_default("material", "poisson_ratio")}
+#: ``map_material`` / ``carry_material`` / ``bin_materials`` keywords with the workflow's values.
+POINTS_PER_EDGE = schema_default("material", "points_per_edge")

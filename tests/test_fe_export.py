@@ -11,8 +11,9 @@ import pytest
 
 from vertebraflow.fe import export as fe
 from vertebraflow import io
-from vertebraflow.fe.material import MaterialLaw, read_material_vtu
+from vertebraflow.fe.material import read_material_vtu
 
+from conftest import ASSEMBLE, material_law
 from test_material import ball_tets
 
 
@@ -47,13 +48,13 @@ def test_two_parts_and_a_fixed_material_round_trip(tmp_path):
     n1, t1 = ball_tets((0.0, 0.0, 0.0))
     n2, t2 = ball_tets((0.0, 0.0, 40.0))
     n3, t3 = ball_tets((0.0, 0.0, 20.0), radius=5.0)
-    law = MaterialLaw()
+    law = material_law()
     rho1 = np.linspace(0.05, 0.6, len(t1))
     rho2 = np.linspace(0.1, 1.2, len(t2))
     disc = {"name": "disc", "modulus_mpa": 8.0, "density_g_cm3": 1.0, "poisson_ratio": 0.45}
     model = fe.assemble([fe.FEPart("L1", n1, t1, law.modulus(rho1), rho1),
                          fe.FEPart("L2", n2, t2, law.modulus(rho2), rho2),
-                         fe.FEPart("L1_L2_disc", n3, t3, material=disc)], n_bins=12)
+                         fe.FEPart("L1_L2_disc", n3, t3, material=disc)], **{**ASSEMBLE, "n_bins": 12})
     paths = {k: tmp_path / f"m.{k}" for k in ("inp", "msh", "feb")}
     fe.write_all(model, paths["inp"], paths["msh"], paths["feb"], tmp_path / "materials.tsv")
     k1, k2, k3 = len(t1), len(t2), len(t3)
@@ -114,11 +115,11 @@ def test_two_parts_and_a_fixed_material_round_trip(tmp_path):
 def test_refusals_name_the_part():
     n, t = ball_tets((0.0, 0.0, 0.0))
     with pytest.raises(fe.FEExportError, match="part L1: needs modulus_mpa"):
-        fe.assemble([fe.FEPart("L1", n, t)])
+        fe.assemble([fe.FEPart("L1", n, t)], **ASSEMBLE)
     with pytest.raises(fe.FEExportError, match="unique"):
-        fe.assemble([fe.FEPart("L1", n, t, np.ones(len(t)), np.ones(len(t)))] * 2)
+        fe.assemble([fe.FEPart("L1", n, t, np.ones(len(t)), np.ones(len(t)))] * 2, **ASSEMBLE)
     with pytest.raises(fe.FEExportError, match="out of range"):
-        fe.assemble([fe.FEPart("L1", n[:3], t, np.ones(len(t)), np.ones(len(t)))])
+        fe.assemble([fe.FEPart("L1", n[:3], t, np.ones(len(t)), np.ones(len(t)))], **ASSEMBLE)
 
 
 # ------------------------------------------------------------------ the workflow's files
@@ -133,7 +134,7 @@ def test_standard_fe_files_equal_the_mesh_and_the_law(workflow_run, level):
     np.testing.assert_array_equal(mtets, tets)
     # the law at each element's own density (default average 'modulus' is the mean of the
     # samples' moduli, which by Jensen's inequality is >= the modulus of the mean density)
-    law = MaterialLaw()
+    law = material_law()
     assert np.all(material["modulus_mpa"] >= law.modulus(material["density_g_cm3"]) * (1 - 1e-9))
     assert np.all(material["modulus_mpa"] <= 17000.0) and np.all(material["density_g_cm3"] >= 0.01)
     inp = meshio.read(d / "fe" / f"{level}.inp")

@@ -11,10 +11,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vertebraflow.fe import compression, export as fe, regions
-from vertebraflow.fe.material import MaterialLaw
 from vertebraflow.geometry.mesh import face_normals
 
-from conftest import prism_tets
+from conftest import ASSEMBLE, material_law, prism_tets
 
 #: the ccx/Abaqus C3D4 faces S1..S4 (1-based node positions), from the CalculiX manual
 CCX_FACES = {1: (1, 2, 3), 2: (1, 4, 2), 3: (2, 4, 3), 4: (3, 4, 1)}
@@ -76,9 +75,9 @@ def test_posterior_elements_are_not_end_plate_or_body():
 
 def test_surfaces_in_the_inp_and_feb_name_the_plate_faces(tmp_path):
     nodes, tets, points, rot, _, h = tilted_prism()
-    law = MaterialLaw()
+    law = material_law()
     rho = np.linspace(0.2, 0.8, len(tets))
-    model = fe.assemble([fe.FEPart("L3", nodes, tets, law.modulus(rho), rho)], n_bins=5)
+    model = fe.assemble([fe.FEPart("L3", nodes, tets, law.modulus(rho), rho)], **{**ASSEMBLE, "n_bins": 5})
     reg = regions.vertebra_regions(nodes, tets, points, "L3")
     model = compression.add_regions(model, "L3", reg)
     inp, feb = tmp_path / "L3.inp", tmp_path / "L3.feb"
@@ -116,11 +115,12 @@ def test_surfaces_in_the_inp_and_feb_name_the_plate_faces(tmp_path):
 def test_a_spines_vertebra_keeps_its_own_material_names():
     """Two parts binned each on its own: part L2's materials equal L2's file alone."""
     nodes, tets, *_ = tilted_prism()
-    law = MaterialLaw()
+    law = material_law()
     rho1, rho2 = np.linspace(0.05, 0.4, len(tets)), np.linspace(0.3, 1.1, len(tets))
     l2 = fe.FEPart("L2", nodes, tets, law.modulus(rho2), rho2)
-    alone = fe.assemble([l2], n_bins=8)
-    spine = fe.assemble([fe.FEPart("L1", nodes + [0, 0, 40], tets, law.modulus(rho1), rho1), l2], n_bins=8)
+    alone = fe.assemble([l2], **{**ASSEMBLE, "n_bins": 8})
+    spine = fe.assemble([fe.FEPart("L1", nodes + [0, 0, 40], tets, law.modulus(rho1), rho1), l2],
+                        **{**ASSEMBLE, "n_bins": 8})
     own = [m for m in spine.materials if m["name"].startswith("L2_")]
     assert [m["name"] for m in own] == [m["name"] for m in alone.materials]
     assert [m["modulus_mpa"] for m in own] == [m["modulus_mpa"] for m in alone.materials]

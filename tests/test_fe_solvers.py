@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 
 from vertebraflow.fe import export as fe
-from vertebraflow.fe.material import MaterialLaw
 
-from conftest import prism_tets
+from conftest import ASSEMBLE, material_law, prism_tets
 
 CCX = shutil.which("ccx")
 pytestmark = pytest.mark.skipif(CCX is None, reason="CalculiX (ccx) not installed (.ci/run installs calculix-ccx)")
@@ -53,9 +52,9 @@ def prism(n=24, r=10.0, h=20.0):
 def test_calculix_stiffness_is_the_laws_modulus(tmp_path, hu):
     """A prism of one HU squashed by CalculiX: reaction = E A d / h with E from the law."""
     nodes, tets, area, h = prism()
-    law = MaterialLaw()
+    law = material_law()
     rho = law.density(np.full(len(tets), hu))
-    model = fe.assemble([fe.FEPart("prism", nodes, tets, law.modulus(rho), rho)])
+    model = fe.assemble([fe.FEPart("prism", nodes, tets, law.modulus(rho), rho)], **ASSEMBLE)
     assert len(model.materials) == 1
     inp = tmp_path / "prism.inp"
     fe.write_abaqus(model, inp)

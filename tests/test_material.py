@@ -11,7 +11,7 @@ from vertebraflow.fe import material as mat
 from vertebraflow.meshing.tetmesh import tetrahedralize
 from vertebraflow.geometry.mesh import from_polydata
 
-from conftest import INGEST, LUMBAR_DICOM, schema_material
+from conftest import INGEST, LUMBAR_DICOM, POINTS_PER_EDGE, material_law, schema_material
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,7 @@ def test_uniform_phantom_gives_the_law(lumbar_ct, hu):
     phantom.CopyInformation(lumbar_ct)
     phantom += hu
     nodes, tets = ball_tets(phantom.TransformContinuousIndexToPhysicalPoint([s / 2 for s in phantom.GetSize()]))
-    out = mat.map_material(nodes, tets, phantom)
+    out = mat.map_material(nodes, tets, phantom, material_law(), points_per_edge=POINTS_PER_EDGE)
     rho = 0.0008 * hu / 0.6
     np.testing.assert_allclose(out["hu"], hu, rtol=1e-6)
     np.testing.assert_allclose(out["density_g_cm3"], rho, rtol=1e-6)
@@ -79,15 +79,15 @@ def test_uniform_phantom_gives_the_law(lumbar_ct, hu):
 
 
 def test_floor_cap_and_cortical_law():
-    law = mat.MaterialLaw()
+    law = material_law()
     assert law.density([-500.0, 0.0])[0] == law.min_density_g_cm3 == law.density([-500.0, 0.0])[1]
     assert law.modulus(law.density([-500.0]))[0] == pytest.approx(4730 * 0.01 ** 1.56)
     assert law.modulus([5.0])[0] == 17000.0  # the cap
-    cortical = mat.MaterialLaw(cortical_threshold_g_cm3=1.0, cortical_coefficient_mpa=10000.0, cortical_exponent=2.0,
-                               max_modulus_mpa=None)
+    cortical = material_law(cortical_threshold_g_cm3=1.0, cortical_coefficient_mpa=10000.0, cortical_exponent=2.0,
+                            max_modulus_mpa=None)
     np.testing.assert_allclose(cortical.modulus([0.5, 1.5]), [4730 * 0.5 ** 1.56, 10000 * 1.5 ** 2])
     with pytest.raises(mat.MaterialError, match="ash_to_apparent = 0"):
-        mat.MaterialLaw(ash_fraction=0.0)
+        material_law(ash_fraction=0.0)
     from_cfg = mat.MaterialLaw.from_config(
         schema_material({"law": {"coefficient_mpa": 2000}, "calibration": {"intercept_g_cm3": 0.1}}))
     assert (from_cfg.coefficient_mpa, from_cfg.exponent, from_cfg.intercept_g_cm3) == (2000.0, 1.56, 0.1)
@@ -103,28 +103,28 @@ def test_mapping_does_not_depend_on_how_the_ct_is_sliced(lumbar_ct, tmp_path):
     assert not np.allclose(sagittal.GetDirection(), lumbar_ct.GetDirection())
     centre = lumbar_ct.TransformContinuousIndexToPhysicalPoint([s / 2 for s in lumbar_ct.GetSize()])
     nodes, tets = ball_tets(centre, radius=20.0)
-    axial = mat.map_material(nodes, tets, lumbar_ct)
-    other = mat.map_material(nodes, tets, sagittal)
+    axial = mat.map_material(nodes, tets, lumbar_ct, material_law(), points_per_edge=POINTS_PER_EDGE)
+    other = mat.map_material(nodes, tets, sagittal, material_law(), points_per_edge=POINTS_PER_EDGE)
     assert np.ptp(axial["modulus_mpa"]) > 100  # real bone and soft tissue, not a flat field
     np.testing.assert_allclose(other["modulus_mpa"], axial["modulus_mpa"], rtol=1e-5)
     np.testing.assert_allclose(other["density_g_cm3"], axial["density_g_cm3"], rtol=1e-5)
     shifted = sitk.Image(lumbar_ct)
     shifted.SetOrigin(tuple(np.asarray(lumbar_ct.GetOrigin()) + 0.5 * np.asarray(lumbar_ct.GetSpacing())))
-    moved = mat.map_material(nodes, tets, shifted)
+    moved = mat.map_material(nodes, tets, shifted, material_law(), points_per_edge=POINTS_PER_EDGE)
     assert np.abs(moved["modulus_mpa"] / axial["modulus_mpa"] - 1).max() > 0.01
 
 
 def test_carry_material_keeps_or_conserves_mass():
     rho, e = np.array([0.2, 0.4]), np.array([4730 * 0.2 ** 1.56, 4730 * 0.4 ** 1.56])
     v0, v1 = np.array([1.0, 2.0]), np.array([8.0, 2.0])
-    same = mat.carry_material(rho, e, v0, v1)
+    same = mat.carry_material(rho, e, v0, v1, material_law(), conserve_mass=False)
     np.testing.assert_array_equal(same[0], rho)
     np.testing.assert_array_equal(same[1], e)
-    r2, e2 = mat.carry_material(rho, e, v0, v1, conserve_mass=True)
+    r2, e2 = mat.carry_material(rho, e, v0, v1, material_law(), conserve_mass=True)
     np.testing.assert_allclose(r2 * v1, rho * v0)  # each element keeps its mass
     np.testing.assert_allclose(e2, 4730 * r2 ** 1.56)
     with pytest.raises(mat.MaterialError, match="non-positive volume"):
-        mat.carry_material(rho, e, v0, np.array([1.0, -1.0]), conserve_mass=True)
+        mat.carry_material(rho, e, v0, np.array([1.0, -1.0]), material_law(), conserve_mass=True)
 
 
 def test_binning_bounds_the_error_and_keeps_the_mass():
@@ -132,7 +132,7 @@ def test_binning_bounds_the_error_and_keeps_the_mass():
     e = np.exp(rng.uniform(np.log(5), np.log(8000), 5000))
     rho = (e / 4730) ** (1 / 1.56)
     vol = rng.uniform(0.1, 2.0, len(e))
-    idx, table = mat.bin_materials(e, rho, vol, n_bins=40)
+    idx, table = mat.bin_materials(e, rho, vol, n_bins=40, spacing="log")
     assert len(table) <= 40 and idx.min() == 0 and idx.max() == len(table) - 1
     assert sum(t["elements"] for t in table) == len(e)
     ratio = (8000 / 5) ** (1 / 40)  # one log step
@@ -141,5 +141,5 @@ def test_binning_bounds_the_error_and_keeps_the_mass():
     mass = sum(t["density_g_cm3"] * t["volume_mm3"] for t in table)
     assert mass == pytest.approx((rho * vol).sum(), rel=1e-12)
     assert [t["modulus_mpa"] for t in table] == sorted(t["modulus_mpa"] for t in table)
-    one, t1 = mat.bin_materials(np.full(10, 300.0), np.full(10, 0.2), np.ones(10), n_bins=5)
+    one, t1 = mat.bin_materials(np.full(10, 300.0), np.full(10, 0.2), np.ones(10), n_bins=5, spacing="log")
     assert len(t1) == 1 and t1[0]["modulus_mpa"] == pytest.approx(300.0)

@@ -20,7 +20,7 @@ import pytest
 from vertebraflow import io
 from vertebraflow.io.temporaries import remove_stale_temporaries
 
-from conftest import REPO, snakemake
+from conftest import ASSEMBLE, REPO, snakemake
 
 TESTS = Path(__file__).resolve().parent
 OUTPUTS = ["L3.inp", "L3.msh", "L3.feb", "materials.tsv"]
@@ -37,7 +37,7 @@ n = max(1, 300_000 // len(tets))
 allnodes = np.concatenate([nodes + [30.0 * i, 0.0, 0.0] for i in range(n)])
 alltets = np.concatenate([tets + i * len(nodes) for i in range(n)])
 model = fe.assemble([fe.FEPart("L3", allnodes, alltets, np.geomspace(50, 5000, len(alltets)),
-                               np.full(len(alltets), 0.5))])
+                               np.full(len(alltets), 0.5))], **{assemble!r})
 out = {out!r}
 fe.write_all(model, inp=out + "/L3.inp", msh=out + "/L3.msh", feb=out + "/L3.feb", materials=out + "/materials.tsv")
 """
@@ -50,7 +50,7 @@ def hidden(folder):
 def start_and_stop(out, sig, group=False, cmd=None, watch=None, timeout=300):
     """Start the writer, wait until one of its temporaries exists in ``watch``, send ``sig``; returns
     (exit status, the temporaries seen while it wrote)."""
-    cmd = cmd or [sys.executable, "-c", CHILD.format(tests=str(TESTS), out=str(out))]
+    cmd = cmd or [sys.executable, "-c", CHILD.format(tests=str(TESTS), out=str(out), assemble=ASSEMBLE)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=group)
     watch, seen, t0 = Path(watch or out), [], time.monotonic()
     while not seen and proc.poll() is None and time.monotonic() - t0 < timeout:
@@ -63,7 +63,7 @@ def start_and_stop(out, sig, group=False, cmd=None, watch=None, timeout=300):
 
 
 def rerun(out):
-    subprocess.run([sys.executable, "-c", CHILD.format(tests=str(TESTS), out=str(out))], check=True)
+    subprocess.run([sys.executable, "-c", CHILD.format(tests=str(TESTS), out=str(out), assemble=ASSEMBLE)], check=True)
 
 
 def test_sigterm_removes_the_temporary_on_the_way_out(tmp_path):

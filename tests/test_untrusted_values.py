@@ -136,7 +136,8 @@ def test_a_mapped_model_unlike_bone_is_warned_about_naming_the_level(ball_in_bon
     nodes, tets, img = ball_in_bone
     checked(yaml.safe_dump({"material": cfg}))  # each value within its bounds
     law = MaterialLaw.from_config(schema_material(cfg))
-    warnings = implausible_material(map_material(nodes, tets, img, law), law, "L3")
+    mapped = map_material(nodes, tets, img, law, points_per_edge=schema_default("material", "points_per_edge"))
+    warnings = implausible_material(mapped, law, "L3")
     if warning is None:
         assert warnings == []
     else:

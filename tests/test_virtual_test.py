@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from conftest import schema_material
+from conftest import ASSEMBLE, schema_material
 from tests.test_fe_regions import tilted_prism
 from vertebraflow.fe import compression, export as fe, regions, strength
 from vertebraflow.stages.virtual_test import compression_model, solve_compression
@@ -25,7 +25,7 @@ E_MPA = 800.0
 def prism_model(poisson=0.0, tilt_deg=12.0):
     nodes, tets, points, rot, area, h = tilted_prism(tilt_deg=tilt_deg)
     material = {"name": "bone", "modulus_mpa": E_MPA, "density_g_cm3": 1.0, "poisson_ratio": poisson}
-    model = fe.assemble([fe.FEPart("L3", nodes, tets, material=material)])
+    model = fe.assemble([fe.FEPart("L3", nodes, tets, material=material)], **ASSEMBLE)
     reg = regions.vertebra_regions(nodes, tets, points, "L3")
     return compression.add_regions(model, "L3", reg), reg, area, h
 

@@ -101,8 +101,9 @@ class FEModel:
         return np.arange(self.node_offsets[i], self.node_offsets[i + 1])
 
 
-def assemble(parts, n_bins=50, spacing="log", poisson_ratio=0.3) -> FEModel:
-    """Concatenate parts into one model and bin the bone elements into materials."""
+def assemble(parts, *, n_bins, spacing, poisson_ratio) -> FEModel:
+    """Concatenate parts into one model and bin the bone elements into materials (``n_bins``, ``spacing``,
+    ``poisson_ratio``: config ``material.bins``, ``bin_spacing``, ``poisson_ratio``)."""
     parts = list(parts)
     if not parts:
         raise FEExportError("no parts to export")

@@ -51,20 +51,21 @@ class MaterialError(ValueError):
 
 @dataclass(frozen=True)
 class MaterialLaw:
-    """The HU -> density -> modulus chain (defaults = the config schema's defaults)."""
+    """The HU -> density -> modulus chain; every value from config ``material`` (:meth:`from_config`:
+    the config schema holds the defaults)."""
 
-    slope_g_cm3_per_hu: float = 0.0008
-    intercept_g_cm3: float = 0.0
-    ash_fraction: float = 0.6
-    coefficient_mpa: float = 4730.0
-    exponent: float = 1.56
-    cortical_threshold_g_cm3: float | None = None
-    cortical_coefficient_mpa: float = 4730.0
-    cortical_exponent: float = 1.56
-    max_modulus_mpa: float | None = 17000.0
-    min_density_g_cm3: float = 0.01
-    poisson_ratio: float = 0.3
-    average: str = "modulus"
+    slope_g_cm3_per_hu: float
+    intercept_g_cm3: float
+    ash_fraction: float
+    coefficient_mpa: float
+    exponent: float
+    cortical_threshold_g_cm3: float | None
+    cortical_coefficient_mpa: float
+    cortical_exponent: float
+    max_modulus_mpa: float | None
+    min_density_g_cm3: float
+    poisson_ratio: float
+    average: str
 
     def __post_init__(self):
         checks = [
@@ -118,7 +119,7 @@ class MaterialLaw:
 
 
 # ------------------------------------------------------------------ quadrature
-def tet_quadrature(points_per_edge=2):
+def tet_quadrature(points_per_edge):
     """Barycentric points (Q, 4) and weights (Q,) summing to 1 of a tetrahedron rule.
 
     Stroud's conical product (collapsed coordinates): Gauss-Jacobi rules with weights
@@ -163,7 +164,7 @@ def sample_hu(image, points):
     return ndimage.map_coordinates(arr, idx.T[::-1], order=1, mode="nearest")
 
 
-def map_material(nodes, tets, image, law: MaterialLaw | None = None, points_per_edge=2, chunk=200_000):
+def map_material(nodes, tets, image, law: MaterialLaw, *, points_per_edge, chunk=200_000):
     """Per-element HU, apparent density and modulus of a tet mesh in the CT ``image``.
 
     Returns a dict of (K,) float64 arrays: ``hu`` (quadrature mean), ``density_g_cm3``
@@ -171,7 +172,6 @@ def map_material(nodes, tets, image, law: MaterialLaw | None = None, points_per_
     (see the module doc for ``law.average``) and ``floored`` (fraction of the
     element's samples raised to the density floor).
     """
-    law = law or MaterialLaw()
     nodes = np.asarray(nodes, dtype=np.float64)
     tets = np.asarray(tets, dtype=np.int64)
     bary, w = tet_quadrature(points_per_edge)
@@ -191,13 +191,12 @@ def map_material(nodes, tets, image, law: MaterialLaw | None = None, points_per_
     return out
 
 
-def carry_material(density, modulus, standard_volumes, moved_volumes, law: MaterialLaw | None = None,
-                   conserve_mass=False):
+def carry_material(density, modulus, standard_volumes, moved_volumes, law: MaterialLaw, *, conserve_mass):
     """Element material of a personalised mesh from its standard model's (same tets).
 
-    ``conserve_mass=False`` (default) keeps each element's density and modulus: bone
-    density is a property of the tissue, and a kriging that scales a vertebra to a
-    larger subject does not make its bone sparser. ``True`` scales the density by
+    ``conserve_mass=False`` (config ``material.conserve_mass``, false by default) keeps each
+    element's density and modulus: bone density is a property of the tissue, and a kriging
+    that scales a vertebra to a larger subject does not make its bone sparser. ``True`` scales the density by
     V_standard / V_personalised (each element keeps its mass) and the modulus by the
     law's ratio ``E(rho') / E(rho)``.
     """
@@ -205,7 +204,6 @@ def carry_material(density, modulus, standard_volumes, moved_volumes, law: Mater
     modulus = np.asarray(modulus, dtype=np.float64)
     if not conserve_mass:
         return density.copy(), modulus.copy()
-    law = law or MaterialLaw()
     v0, v1 = np.asarray(standard_volumes, dtype=np.float64), np.asarray(moved_volumes, dtype=np.float64)
     if np.any(v1 <= 0):
         raise MaterialError(f"{int((v1 <= 0).sum())} personalised tetrahedra have non-positive volume; "
@@ -253,7 +251,7 @@ def implausible_material(material, law: MaterialLaw, name):
 
 
 # ------------------------------------------------------------------ binning
-def bin_materials(modulus, density, volumes, n_bins=50, spacing="log"):
+def bin_materials(modulus, density, volumes, *, n_bins, spacing):
     """Group elements into at most ``n_bins`` materials by modulus.
 
     Bin edges are equally spaced in log(E) (``spacing='log'``: the same relative step
