@@ -172,3 +172,9 @@ ASSEMBLE = {"n_bins": schema_default("material", "bins"), "spacing": schema_defa
             "poisson_ratio": schema_default("material", "poisson_ratio")}
 #: ``map_material`` / ``carry_material`` / ``bin_materials`` keywords with the workflow's values.
 POINTS_PER_EDGE = schema_default("material", "points_per_edge")
+
+
+#: Keywords with the workflow's values: config ``accuracy`` (all_pairs, trials, noise_mm, samples, seed) and
+#: ``kriging`` (drift, kernel, nugget, prealign), named as the accuracy functions' parameters.
+ACCURACY = dict(schema_default("accuracy"))
+KRIGING = dict(schema_default("kriging"))

@@ -10,6 +10,7 @@ from vertebraflow.personalisation.fits import fit_affine, fit_rigid, fit_similar
 from vertebraflow.geometry.mesh import random_surface_points
 from vertebraflow.personalisation.surface_distance import TriangleSurface
 
+from conftest import ACCURACY, KRIGING
 from test_control_points import label_levels
 from oracles import point_to_surface_distance
 
@@ -81,11 +82,11 @@ def test_fits_recover_known_maps():
 
 def test_pairs_of_levels():
     by_scan = {"lumbar": ["L3", "L1", "L2", "L5", "L4"], "thoracic": ["T12"]}
-    pairs = A.pairs_of_levels(by_scan)
+    pairs = A.pairs_of_levels(by_scan, all_pairs=False)
     assert pairs == [("L1", "L2"), ("L2", "L1"), ("L2", "L3"), ("L3", "L2"), ("L3", "L4"), ("L4", "L3"),
                      ("L4", "L5"), ("L5", "L4")]
-    assert ("T12", "L1") not in A.pairs_of_levels({"a": ["T12", "L2"], "b": ["L1"]})   # another scan
-    assert A.pairs_of_levels({"a": ["L1", "L3"]}) == []                                # not neighbours
+    assert ("T12", "L1") not in A.pairs_of_levels({"a": ["T12", "L2"], "b": ["L1"]}, all_pairs=False)   # another scan
+    assert A.pairs_of_levels({"a": ["L1", "L3"]}, all_pairs=False) == []                                # not neighbours
     assert len(A.pairs_of_levels(by_scan, all_pairs=True)) == 5 * 4
 
 
@@ -96,9 +97,9 @@ def test_identical_shapes_give_zero_distance(real):
     rng = np.random.default_rng(1)
     R, t = random_rotation(rng), rng.uniform(-30, 30, 3)
     moved = {n: R @ p + t for n, p in pts.items()}
-    src = A.Level("L3", (v, f), pts)
-    dst = A.Level("L4", (v @ R.T + t, f), moved)
-    rows = A.pair_rows(src, dst, 0, noise_mm=(0.0,), trials=1)
+    src = A.Level("L3", (v, f), pts, samples=ACCURACY["samples"], seed=ACCURACY["seed"])
+    dst = A.Level("L4", (v @ R.T + t, f), moved, samples=ACCURACY["samples"], seed=ACCURACY["seed"])
+    rows = A.pair_rows(src, dst, 0, noise_mm=(0.0,), trials=1, seed=ACCURACY["seed"], **KRIGING)
     assert len(rows) == 4 * 2
     for r in rows:
         assert r["max_mm"] < 1e-6, r
@@ -106,9 +107,10 @@ def test_identical_shapes_give_zero_distance(real):
 
 def test_table_on_real_neighbours(real):
     levels = {lv: real[lv] for lv in ("L2", "L3")}
-    pairs = A.pairs_of_levels({"ct": list(levels)})
-    rows, _ = A.accuracy_table(levels, pairs, trials=4, samples=300)
-    again, _ = A.accuracy_table(levels, pairs, trials=4, samples=300)
+    pairs = A.pairs_of_levels({"ct": list(levels)}, all_pairs=ACCURACY["all_pairs"])
+    kw = dict(trials=4, samples=300, seed=ACCURACY["seed"], noise_mm=tuple(ACCURACY["noise_mm"]), **KRIGING)
+    rows, _ = A.accuracy_table(levels, pairs, **kw)
+    again, _ = A.accuracy_table(levels, pairs, **kw)
     assert rows == again                                                   # seeded
     t = pd.DataFrame(rows)
     assert list(t.columns) == A.COLUMNS and len(t) == 2 * 4 * 2 * 3

@@ -2,7 +2,7 @@
 
 For an ordered pair of levels (source -> target) of the same scan, the source's
 ``mc.ply`` is deformed from its control points onto the target's (Gaussian noise of
-sigma 0, 1 or 2 mm per axis on the target's points, :data:`TRIALS` seeded trials), by
+sigma ``accuracy.noise_mm`` per axis on the target's points, ``accuracy.trials`` seeded trials), by
 
 * ``rigid`` / ``similarity`` / ``affine``: the least-squares fit of the points
   (:mod:`.fits`), applied to every vertex;
@@ -16,7 +16,7 @@ surface to the other, pooled (``mean_mm``, ``rms_mm``, ``p95_mm``, ``max_mm``, a
 over the trials; ``mean_mm_sd`` is their spread).
 
 Cost (2,624 symmetric distances for 8 pairs): each surface is sampled once,
-deterministically (:data:`SAMPLES` area-weighted points per surface, seeded by the
+deterministically (``accuracy.samples`` area-weighted points per surface, seeded by the
 level), and its triangles are indexed once.  Distances are point-to-triangle distances
 to the nearest of the 8 triangles with the nearest centroids
 (:class:`~.surface_distance.TriangleSurface` with ``exact=False``: on these fine,
@@ -41,16 +41,12 @@ from vertebraflow.personalisation.kriging import KrigingDeformation
 
 METHODS = ("rigid", "similarity", "affine", "kriging")
 POINT_SETS = ("six", "extended")
-NOISE_MM = (0.0, 1.0, 2.0)
-TRIALS = 20
-#: Points sampled on each surface (each direction of the symmetric distance).
-SAMPLES = 500
 
 COLUMNS = ["source", "target", "method", "point_set", "points", "noise_mm", "trials", "mean_mm", "rms_mm",
            "p95_mm", "max_mm", "mean_mm_sd"]
 
 
-def pairs_of_levels(levels_by_scan, all_pairs=False):
+def pairs_of_levels(levels_by_scan, *, all_pairs):
     """Ordered (source, target) pairs of levels of the same scan.
 
     ``levels_by_scan``: ``{scan key: [levels]}``.  Adjacent levels only (anatomical
@@ -85,7 +81,7 @@ class Deformation:
     """``method`` fitted from ``src`` (N, 3) onto ``dst``: ``apply`` moves points; the rigid
     and similarity maps also have ``inverse`` and ``scale`` (distances scale with it)."""
 
-    def __init__(self, method, src, dst, drift="constant", kernel="linear", nugget=0.0, prealign="rigid"):
+    def __init__(self, method, src, dst, *, drift, kernel, nugget, prealign):
         self.method = method
         if method == "kriging":
             self.apply = KrigingDeformation(src, dst, drift=drift, kernel=kernel, nugget=nugget,
@@ -108,7 +104,7 @@ class Deformation:
 class Level:
     """One level prepared for the table: its surface indexed, points sampled on it."""
 
-    def __init__(self, name, surface, points, samples=SAMPLES, seed=0):
+    def __init__(self, name, surface, points, *, samples, seed):
         self.vertices, self.faces = (np.asarray(a) for a in surface)
         self.name, self.points = name, points
         self.samples, _, _ = random_surface_points(self.vertices, self.faces, samples,
@@ -131,7 +127,7 @@ def summary(d):
             "p95_mm": float(np.percentile(d, 95)), "max_mm": float(d.max())}
 
 
-def noise(names, sigma, trial, pair_index, seed=0):
+def noise(names, sigma, trial, pair_index, seed):
     """Gaussian noise (N, 3) on the target's points, the same for every method and point set."""
     order = sorted(set(ALL_NAMES) | set(names), key=lambda n: (n not in ALL_NAMES, n))
     rng = np.random.default_rng([seed, pair_index, int(round(sigma * 1000)), trial])
@@ -139,9 +135,10 @@ def noise(names, sigma, trial, pair_index, seed=0):
     return np.array([table[n] for n in names])
 
 
-def pair_rows(source, target, pair_index, methods=METHODS, point_sets=POINT_SETS, noise_mm=NOISE_MM,
-              trials=TRIALS, seed=0, **kriging):
-    """Table rows of one ordered pair (source, target: :class:`Level`)."""
+def pair_rows(source, target, pair_index, *, noise_mm, trials, seed, methods=METHODS, point_sets=POINT_SETS,
+              **kriging):
+    """Table rows of one ordered pair (source, target: :class:`Level`); ``noise_mm``, ``trials``, ``seed``
+    are config ``accuracy.*``, ``kriging`` config ``kriging.*`` (:class:`Deformation`)."""
     rows = []
     for point_set in point_sets:
         names = point_names(source.points, target.points, point_set)
@@ -162,7 +159,7 @@ def pair_rows(source, target, pair_index, methods=METHODS, point_sets=POINT_SETS
     return rows
 
 
-def accuracy_table(levels, pairs, *, samples=SAMPLES, seed=0, threads=1, **kw):
+def accuracy_table(levels, pairs, *, samples, seed, threads=1, **kw):
     """Rows of the accuracy table.
 
     ``levels``: ``{level: (surface (vertices, faces), points {name: (3,)})}``;
