@@ -44,10 +44,12 @@ from vertebraflow.personalisation.kriging import KrigingDeformation  # noqa: E40
 from vertebraflow.personalisation.surface_distance import TriangleSurface  # noqa: E402
 from vertebraflow.radiography.simulate import make_view, rotated, view_geometry  # noqa: E402
 from vertebraflow.radiography.triangulate import triangulate  # noqa: E402
+from vertebraflow.workflow.config import schema_defaults  # noqa: E402
 
 DATA = REPO / "data" / "radiographs"
 POS = {"frontal": "PA", "lateral": "LL"}
 MODELS = {"eos": "eos", "cone": "projective"}
+RADIOGRAPHY = schema_defaults()["radiography"]   # the workflow's max_ray_gap_mm, sigma_px
 Q68, Q95 = chi2.ppf(0.683, 3), chi2.ppf(0.954, 3)
 
 
@@ -187,7 +189,8 @@ def single_view(df, pts):
                            ("neighbouring level", {lv: levels[i + 1] if i + 1 < len(levels) else levels[i - 1]
                                                    for i, lv in enumerate(levels)})):
         out = reconstruct(DATA / "radiograph_demo.csv", views, {lv: std / partner[lv] / "landmarks.csv" for lv in levels},
-                          max_ray_gap_mm=4.0, standard_meshes={lv: std / partner[lv] / "mc.ply" for lv in levels})
+                          max_ray_gap_mm=RADIOGRAPHY["max_ray_gap_mm"], default_sigma_px=RADIOGRAPHY["sigma_px"],
+                          standard_meshes={lv: std / partner[lv] / "mc.ply" for lv in levels})
         for r in out:
             if r["views"] != "frontal+lateral":
                 e = np.linalg.norm(np.array([r["x"], r["y"], r["z"]]) - truth_of[(r["level"], r["landmark"])])

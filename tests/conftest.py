@@ -178,3 +178,8 @@ POINTS_PER_EDGE = schema_default("material", "points_per_edge")
 #: ``kriging`` (drift, kernel, nugget, prealign), named as the accuracy functions' parameters.
 ACCURACY = dict(schema_default("accuracy"))
 KRIGING = dict(schema_default("kriging"))
+
+
+#: ``reconstruct`` keywords with the workflow's values (config ``radiography.max_ray_gap_mm``, ``sigma_px``).
+RADIOGRAPHY = {"max_ray_gap_mm": schema_default("radiography", "max_ray_gap_mm"),
+               "default_sigma_px": schema_default("radiography", "sigma_px")}

@@ -16,6 +16,10 @@ from vertebraflow.radiography.reconstruct import reconstruct
 from vertebraflow.radiography.sheet import load_radiographs, radiograph_subjects, views_from_json
 from vertebraflow.radiography.stage import level_control_points, reconstruct_subject
 
+from conftest import RADIOGRAPHY
+
+SIGMA_PX = RADIOGRAPHY["default_sigma_px"]
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data" / "radiographs"
 SCHEMA = REPO / "workflow" / "schemas" / "radiographs.schema.yaml"
@@ -45,7 +49,7 @@ def standard(tmp_path):
 @pytest.mark.parametrize("model", ["eos", "cone"])
 def test_exact_annotations_give_back_the_points(tmp_path, model):
     views, _, _ = views_from_json(DATA / f"{model}_geometry.json")
-    rows = reconstruct(DATA / f"{model}_exact.csv", views, standard(tmp_path), max_ray_gap_mm=4.0)
+    rows = reconstruct(DATA / f"{model}_exact.csv", views, standard(tmp_path), **RADIOGRAPHY)
     t = truth()
     err = max(np.linalg.norm([r["x"], r["y"], r["z"]] - t[(r["level"], r["landmark"])]) for r in rows)
     assert len(rows) == len(t) and err <= 1e-6
@@ -58,7 +62,7 @@ def test_dicom_dx_nominal_geometry_reproduces_the_annotations():
     assert ds.Modality == "DX" and ds.ViewPosition == "PA" and float(ds.DistanceSourceToDetector) == 1300
     nominal = nominal_geometry(DATA / "cone_frontal.dcm")
     assert nominal["source_to_isocenter_mm"] == 1000 and nominal["pixel_spacing_mm"] == [0.6, 0.6]
-    marks = read_annotations(DATA / "cone_exact.csv")
+    marks = read_annotations(DATA / "cone_exact.csv", SIGMA_PX)
     iso = None
     for name in ("frontal", "lateral"):
         view = view_from_dicom(DATA / f"cone_{name}.dcm")
@@ -89,13 +93,13 @@ def test_annotation_refusals(tmp_path):
                                     "L1,endplate_superior_center,frontal,3,4"])
     with pytest.raises(RadiographError, match=r"a.csv, row 3: endplate_superior_center of L1 is marked twice in "
                                               r"the frontal view \(first at row 2\)"):
-        read_annotations(a)
+        read_annotations(a, SIGMA_PX)
     with pytest.raises(RadiographError, match=r"row 2: view 'side'"):
-        read_annotations(_write(tmp_path / "b.csv", [head, "L1,endplate_superior_center,side,1,2"]))
+        read_annotations(_write(tmp_path / "b.csv", [head, "L1,endplate_superior_center,side,1,2"]), SIGMA_PX)
     with pytest.raises(RadiographError, match=r"row 2: u 'x'"):
-        read_annotations(_write(tmp_path / "c.csv", [head, "L1,endplate_superior_center,frontal,x,2"]))
+        read_annotations(_write(tmp_path / "c.csv", [head, "L1,endplate_superior_center,frontal,x,2"]), SIGMA_PX)
     with pytest.raises(RadiographError, match=r"row 2: unknown landmark 'nose'"):
-        read_annotations(_write(tmp_path / "d.csv", [head, "L1,nose,frontal,1,2"]))
+        read_annotations(_write(tmp_path / "d.csv", [head, "L1,nose,frontal,1,2"]), SIGMA_PX)
 
 
 def test_views_that_disagree_are_refused(tmp_path):
@@ -106,7 +110,7 @@ def test_views_that_disagree_are_refused(tmp_path):
     views, _, _ = views_from_json(DATA / "eos_geometry.json")
     with pytest.raises(RadiographError, match=rf"bad.csv, rows {i}, {i + 1} \(L3 left_pedicle_superior\): the "
                                               "views disagree"):
-        reconstruct(_write(tmp_path / "bad.csv", lines), views, standard(tmp_path), max_ray_gap_mm=4.0)
+        reconstruct(_write(tmp_path / "bad.csv", lines), views, standard(tmp_path), **RADIOGRAPHY)
 
 
 def test_level_short_of_six_refused(tmp_path):
@@ -115,7 +119,7 @@ def test_level_short_of_six_refused(tmp_path):
     views, _, _ = views_from_json(DATA / "eos_geometry.json")
     with pytest.raises(RadiographError, match=r"level L2 has 5 of the six control points; missing "
                                               r"\['right_pedicle_inferior'\]"):
-        reconstruct(_write(tmp_path / "short.csv", lines), views, standard(tmp_path), max_ray_gap_mm=4.0)
+        reconstruct(_write(tmp_path / "short.csv", lines), views, standard(tmp_path), **RADIOGRAPHY)
 
 
 def _box_mesh(points, level, half=3.0):
@@ -134,7 +138,7 @@ def _box_mesh(points, level, half=3.0):
 
 def test_single_view_points_placed_and_flagged(tmp_path):
     views, _, _ = views_from_json(DATA / "eos_geometry.json")
-    rows = reconstruct(DATA / "radiograph_demo.csv", views, standard(tmp_path), max_ray_gap_mm=4.0,
+    rows = reconstruct(DATA / "radiograph_demo.csv", views, standard(tmp_path), **RADIOGRAPHY,
                        standard_meshes={lv: _box_mesh(truth(), lv) for lv in LEVELS})
     single = [r for r in rows if r["views"] != "frontal+lateral"]
     assert sum("meets the fitted standard's surface" in r["warnings"] for r in single) == len(single)
@@ -195,7 +199,7 @@ def test_rows_numbered_as_the_file_lines_with_blank_lines(tmp_path):
     a = _write(tmp_path / "a.csv", ["level,landmark,view,u,v", "L1,endplate_superior_center,frontal,1,2", "",
                                     "L1,endplate_superior_center,lateral,x,4"])
     with pytest.raises(RadiographError, match=r"a.csv, row 4: u 'x'"):
-        read_annotations(a)
+        read_annotations(a, SIGMA_PX)
 
 
 def test_bad_geometry_files_refused_naming_the_file(tmp_path):
@@ -224,6 +228,6 @@ def test_dlt_geometry_from_markers_reconstructs_the_points(tmp_path):
     geometry.write_text(json.dumps({n: {"model": "dlt", "markers": f"{n}_markers.csv"} for n in views}))
     dlt_views, notes, calibration = views_from_json(geometry)
     assert notes == [] and max(calibration.values()) < 1e-6
-    rows = reconstruct(DATA / "cone_exact.csv", dlt_views, standard(tmp_path), max_ray_gap_mm=4.0)
+    rows = reconstruct(DATA / "cone_exact.csv", dlt_views, standard(tmp_path), **RADIOGRAPHY)
     t = truth()
     assert max(np.linalg.norm([r["x"], r["y"], r["z"]] - t[(r["level"], r["landmark"])]) for r in rows) < 1e-6

@@ -18,8 +18,9 @@ VIEWS = ("frontal", "lateral")
 COLUMNS = ("level", "landmark", "view", "u", "v")
 
 
-def read_annotations(path, default_sigma_px=1.0):
-    """``{(level, landmark): {view: {"uv": (u, v), "sigma": s, "row": i}}}`` in file order."""
+def read_annotations(path, default_sigma_px):
+    """``{(level, landmark): {view: {"uv": (u, v), "sigma": s, "row": i}}}`` in file order; ``sigma`` is the
+    row's ``sigma_px`` or ``default_sigma_px`` (config ``radiography.sigma_px``)."""
     path = Path(path)
     if not path.is_file():
         raise RadiographError(f"annotations file {path} not found")

@@ -43,7 +43,7 @@ def overlay(table, annotations, views, images, meshes, out_png, title=""):
     """Write the picture: one panel per view (``images``: {view: array or None}; ``meshes``:
     {level: (vertices, faces)} of the personalised vertebrae)."""
     df = pd.read_csv(table, sep="\t")
-    marks = read_annotations(annotations)
+    marks = read_annotations(annotations, default_sigma_px=None)   # the picture draws positions, no sigma
     fig = Figure(figsize=(12, 7.5), dpi=110)
     for k, name in enumerate(VIEWS):
         ax = fig.add_subplot(1, 2, k + 1)

@@ -39,7 +39,7 @@ CHI2_WARN = float(chi2.ppf(0.999, 1))
 MIN_FIT_POINTS = 4
 
 
-def reconstruct(annotations_path, views, standard_landmarks, *, max_ray_gap_mm, default_sigma_px=1.0,
+def reconstruct(annotations_path, views, standard_landmarks, *, max_ray_gap_mm, default_sigma_px,
                 notes=(), standard_meshes=None):
     """Rows (dicts with :data:`COLUMNS`) of every annotated point, grouped by level.
 

@@ -70,11 +70,6 @@ __all__ = ["DiscError", "build_disc", "build_discs", "disc_fe_parts", "disc_file
 #: A disc smaller than this (mm^2 of outline area) is refused.
 MIN_AREA_MM2 = 50.0
 
-#: The disc material when the config gives none: a linear elastic approximation of the
-#: annulus ground substance (E 4.2 MPa, nu 0.45; Shirazi-Adl et al. 1986, Spine 11:914,
-#: as used by Rohlmann et al. 2006 and many lumbar FE models), one material for the whole
-#: disc, without annulus fibres or a nucleus: FE users model those themselves.
-DEFAULT_MATERIAL = {"name": "disc", "modulus_mpa": 4.2, "poisson_ratio": 0.45, "density_g_cm3": 1.0}
 
 
 def pair_name(upper, lower):
@@ -261,8 +256,9 @@ def disc_files(folder):
     return sorted(out, key=lambda item: level_order(item[0]))
 
 
-def disc_fe_parts(folder, material=None):
+def disc_fe_parts(folder, material):
     """One :class:`~vertebraflow.fe.export.FEPart` per disc of a discs folder, named
-    ``disc_{upper}_{lower}``, with the fixed ``material`` (default :data:`DEFAULT_MATERIAL`)."""
-    mat = {**DEFAULT_MATERIAL, **(material or {})}
+    ``disc_{upper}_{lower}``, with the fixed ``material`` (config ``spine.disc.material``: name,
+    modulus_mpa, poisson_ratio, density_g_cm3; the schema says why its default)."""
+    mat = dict(material)
     return [FEPart(f"disc_{pair_name(u, lo)}", *io.read_vtu(path), material=mat) for u, lo, path in disc_files(folder)]
