@@ -114,9 +114,10 @@ def solve(model, level, reg, threads, workdir, solver=None, keep=False):
     """Solve; with ``keep`` also return every integration point's strain (elements, points, 6)."""
     inp = Path(workdir) / f"{level}_compression.inp"
     axis = reg["frame"]["superior"]
-    compression.write_compression(model, level, axis, inp=inp, solver=solver)
+    d = schema_defaults()["virtual_test"]["displacement_mm"]
+    compression.write_compression(model, level, axis, inp=inp, displacement_mm=d, solver=solver)
     if not keep:
-        out, _, _ = solve_compression(inp, level, axis, 0.1, reg["summary"]["height_mm"], threads=threads,
+        out, _, _ = solve_compression(inp, level, axis, d, reg["summary"]["height_mm"], threads=threads,
                                       workdir=workdir, cfg=schema_defaults()["virtual_test"])
         return out, None
     run = calculix.run(inp, threads=threads)
@@ -125,7 +126,7 @@ def solve(model, level, reg, threads, workdir, solver=None, keep=False):
     rows = np.array(calculix._blocks(text, "strains (elem, integ.pnt.,exx,eyy,ezz,exy,exz,eyz)")[level.upper()]
                     .split(), dtype=np.float64).reshape(-1, 8)
     rows = rows[np.lexsort((rows[:, 1], rows[:, 0]))]
-    out = {"stiffness_n_per_mm": float(-force @ axis / 0.1), "strength_n": float("nan"), "solve_seconds": run["seconds"],
+    out = {"stiffness_n_per_mm": float(-force @ axis / d), "strength_n": float("nan"), "solve_seconds": run["seconds"],
            "element_type": "C3D10" if model.tets.shape[1] == 10 else "C3D4"}
     return out, rows[:, 2:].reshape(len(model.tets), -1, 6)
 

@@ -57,6 +57,7 @@ COLUMNS = ["experiment", "level", "element_type", "elements", "stiffness_n_per_m
 Z = np.array([0.0, 0.0, 1.0])
 MATERIAL = schema_defaults()["material"]   # the workflow's material section
 LAW = MaterialLaw.from_config(MATERIAL)
+VIRTUAL_TEST = schema_defaults()["virtual_test"]
 
 
 def level_model(results, level, law=None, volume=None):
@@ -76,9 +77,9 @@ def level_model(results, level, law=None, volume=None):
 def solve(model, level, axis, height, threads, workdir):
     t0 = time.perf_counter()
     inp = Path(workdir) / f"{level}_compression.inp"
-    compression.write_compression(model, level, axis, inp=inp)
-    out, _, _ = solve_compression(inp, level, axis, 0.1, height, threads=threads, workdir=workdir,
-                                  fractions=(0.01, 0.05), cfg=schema_defaults()["virtual_test"])
+    compression.write_compression(model, level, axis, inp=inp, displacement_mm=VIRTUAL_TEST["displacement_mm"])
+    out, _, _ = solve_compression(inp, level, axis, VIRTUAL_TEST["displacement_mm"], height, threads=threads,
+                                  workdir=workdir, fractions=(0.01, 0.05), cfg=VIRTUAL_TEST)
     out["total_seconds"] = time.perf_counter() - t0
     out["superior_nodes"] = len(model.node_sets[f"{level}_endplate_superior"])
     out["inferior_nodes"] = len(model.node_sets[f"{level}_endplate_inferior"])

@@ -14,7 +14,7 @@ from vertebraflow.fe import compression, export as fe, regions, strength
 from vertebraflow.stages.virtual_test import compression_model, solve_compression
 from vertebraflow.workflow.config import schema_defaults
 
-YIELD = schema_defaults()["virtual_test"]   # yield_strain_compression 0.0077, yield_strain_tension 0.007
+VIRTUAL_TEST = schema_defaults()["virtual_test"]   # the workflow's yield strains, displacement, ...
 
 CCX = shutil.which("ccx")
 needs_ccx = pytest.mark.skipif(CCX is None, reason="CalculiX (ccx) not installed: apt-get install calculix-ccx "
@@ -50,7 +50,7 @@ def test_tilted_prism_stiffness_is_e_a_over_h(tmp_path, quadratic):
     assert out["apparent_modulus_mpa"] == pytest.approx(E_MPA, rel=1e-6)
     np.testing.assert_allclose(emin, -d / h, rtol=1e-5)
     # uniform strain: every element yields at once, at the load that strains it to 0.77 %
-    assert out["strength_n"] == pytest.approx(E_MPA * area * YIELD["yield_strain_compression"], rel=1e-5)
+    assert out["strength_n"] == pytest.approx(E_MPA * area * VIRTUAL_TEST["yield_strain_compression"], rel=1e-5)
     assert out["force_balance_n"] < 1e-6 * out["force_n"]
 
 
@@ -78,7 +78,8 @@ def test_poisson_effect_stiffens_the_fixed_ends(tmp_path):
     """With nu = 0.3 the bonded plates stop the ends from widening: stiffer than E A / h, by a few per cent."""
     model, reg, area, h = prism_model(poisson=0.3)
     inp = tmp_path / "prism_compression.inp"
-    compression.write_compression(model, "L3", reg["frame"]["superior"], inp=inp)
+    compression.write_compression(model, "L3", reg["frame"]["superior"], inp=inp,
+                                  displacement_mm=VIRTUAL_TEST["displacement_mm"])
     out, _, _ = solve_compression(inp, "L3", reg["frame"]["superior"], 0.1, reg["summary"]["height_mm"],
                                   cfg=schema_defaults()["virtual_test"])
     assert 1.0 < out["stiffness_n_per_mm"] / (E_MPA * area / h) < 1.2
@@ -94,7 +95,9 @@ def test_strength_is_the_load_at_the_critical_volume_fraction():
     tensors = np.zeros((2, 3, 3))
     tensors[0, 2, 2] = -0.0077
     tensors[1, 0, 0] = 0.0140
-    np.testing.assert_allclose(strength.yield_ratio(tensors, YIELD["yield_strain_compression"], YIELD["yield_strain_tension"]), [1.0, 2.0])
+    ratio_at = strength.yield_ratio(tensors, VIRTUAL_TEST["yield_strain_compression"],
+                                    VIRTUAL_TEST["yield_strain_tension"])
+    np.testing.assert_allclose(ratio_at, [1.0, 2.0])
     with pytest.raises(ValueError, match="critical_fraction"):
         strength.strength(1.0, ratio, volumes, fraction=1.5)
 

@@ -76,9 +76,10 @@ def febio_sections(part, superior, displacement_mm, top_nodes, bottom_nodes):
     return boundary, output
 
 
-def write_compression(model: FEModel, part, superior, inp=None, feb=None, displacement_mm=0.1, heading=None,
+def write_compression(model: FEModel, part, superior, inp=None, feb=None, *, displacement_mm, heading=None,
                       solver=None):
-    """The ready-to-run compression model of ``part`` (``model`` holds its regions)."""
+    """The ready-to-run compression model of ``part`` (``model`` holds its regions), the superior plate
+    moved by ``displacement_mm`` (config ``virtual_test.displacement_mm``)."""
     heading = heading or f"vertebraflow compression test of {part}"
     if inp is not None:
         write_abaqus(model, inp, heading=heading, step=abaqus_step(part, superior, displacement_mm, solver=solver))

@@ -40,12 +40,12 @@ def subject_sheet_unchecked(path):
     return subjects
 
 
-def batch_files(outputs, n_subjects, subject_jobs_up_to, discs=False):
+def batch_files(outputs, n_subjects, subject_jobs_up_to, discs):
     """The heavy outputs the batches write for their subjects (a tuple, in :data:`HEAVY` order).
 
     Empty for cohorts of at most ``subject_jobs_up_to`` subjects: each subject has its own
     jobs then, every file a declared output (and the report's per-subject entries). With
-    ``spine.discs`` the FE model and the viewer hold the discs, so they stay per-subject jobs.
+    ``discs`` (config ``spine.discs``) the FE model and the viewer hold the discs, so they stay per-subject jobs.
     """
     if n_subjects <= subject_jobs_up_to:
         return ()
