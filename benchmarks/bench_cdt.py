@@ -35,7 +35,7 @@ from vertebraflow import io
 
 from vertebraflow.geometry import mesh
 
-from vertebraflow.stages import segment, standard
+from vertebraflow.stages import mesh as mesh_stage, segment
 from vertebraflow.workflow.config import schema_defaults
 from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
 from vertebraflow.meshing.marching_cubes import mask_voxel_volume  # noqa: E402
@@ -81,7 +81,7 @@ def make_masks(work, level, row, grid_mm, volumes):
                     d / "segmentation.tsv", d / "segmentation.json", level, label_map=label_map,
                     label=row.get("label"), crop_mm=row.get("crop_mm"), seed_mm=row.get("seed_mm"),
                     resample_mm=grid_mm, **{k: v for k, v in cfg["segmentation"].items() if k != "prior"})
-    standard.marching_cubes(mask, mc, d / "mc.json", **cfg["marching_cubes"], strict=cfg["segmentation"]["strict"])
+    mesh_stage.marching_cubes(mask, mc, d / "mc.json", **cfg["marching_cubes"], strict=cfg["segmentation"]["strict"])
     return mask, mc
 
 

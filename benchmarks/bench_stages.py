@@ -24,7 +24,7 @@ sys.path.insert(0, str(REPO / "src"))
 
 from vertebraflow import io  # noqa: E402
 
-from vertebraflow.stages import ingest, segment, standard
+from vertebraflow.stages import ingest, mesh as mesh_stage, segment
 from vertebraflow.workflow.config import fill_defaults  # noqa: E402
 from vertebraflow.workflow.sheets import load_vertebrae  # noqa: E402
 
@@ -49,10 +49,10 @@ def run_once(row, cfg, out):
                                            bone_classes=seg_cfg["bone_classes"],
                                            label_dilation_mm=seg_cfg["label_dilation_mm"],
                                            strict=seg_cfg["strict"])),
-        ("marching_cubes", lambda: standard.marching_cubes(seg_out[2], p["mc.ply"], p["mc.json"],
+        ("marching_cubes", lambda: mesh_stage.marching_cubes(seg_out[2], p["mc.ply"], p["mc.json"],
                                                          **cfg["marching_cubes"], strict=seg_cfg["strict"], threads=2)),
-        ("cdt", lambda: standard.cdt(seg_out[2], p["cdt.vtu"], p["cdt_surface.ply"], p["cdt.json"], **cfg["cdt"])),
-        ("decimate", lambda: standard.decimate(p["mc.ply"], p["decimated.ply"], p["decimated.json"],
+        ("cdt", lambda: mesh_stage.cdt(seg_out[2], p["cdt.vtu"], p["cdt_surface.ply"], p["cdt.json"], **cfg["cdt"])),
+        ("decimate", lambda: mesh_stage.decimate(p["mc.ply"], p["decimated.ply"], p["decimated.json"],
                                              **cfg["decimate"])),
     ]
     times = {}

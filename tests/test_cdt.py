@@ -280,7 +280,7 @@ def test_vtu_roundtrip(l3_coarse, tmp_path):
     from vertebraflow.io import read_ply, write_ply, write_vtu
 
     _, r = l3_coarse
-    # written as the cdt stage writes cdt.vtu and cdt_surface.ply (stages.standard.cdt)
+    # written as the cdt stage writes cdt.vtu and cdt_surface.ply (stages.mesh.cdt)
     write_vtu(tmp_path / "cdt.vtu", r.nodes, r.tets)
     write_ply(tmp_path / "cdt_surface.ply", r.surface_vertices, r.surface_faces,
               normals=mesh.vertex_normals(r.surface_vertices, r.surface_faces))

@@ -158,7 +158,7 @@ def test_open_input_rejected(l3_coarse):
 
 
 def test_decimation_error_measures_distance(l3_coarse):
-    # the stage's error measure (stages.standard.decimate): mesh.hausdorff
+    # the stage's error measure (stages.mesh.decimate): mesh.hausdorff
     v, f = l3_coarse
     assert mesh.hausdorff((v, f), (v, f))["max"] < 1e-6
     shifted = mesh.hausdorff((v, f), (v + [0.0, 0.0, 1.0], f))

@@ -341,7 +341,7 @@ def test_deterministic_and_threads(l3_half_mm):
 
 
 def test_surface_stats(l3_3mm):
-    # what the marching_cubes stage records (stages.standard.marching_cubes)
+    # what the marching_cubes stage records (stages.mesh.marching_cubes)
     v, f = surface.marching_cubes(l3_3mm)
     stats = mesh.mesh_summary(v, f)
     assert stats["faces"] == len(f) and stats["vertices"] == len(v)

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages.standard import cdt
+from vertebraflow.stages.mesh import cdt
 
 with rule_logging(snakemake.log[0]):
     cdt(

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages.standard import marching_cubes
+from vertebraflow.stages.mesh import marching_cubes
 
 with rule_logging(snakemake.log[0]):
     marching_cubes(

@@ -1,5 +1,5 @@
 from vertebraflow.workflow.logs import rule_logging
-from vertebraflow.stages.standard import render_standard
+from vertebraflow.stages.mesh import render_standard
 
 with rule_logging(snakemake.log[0]):
     render_standard(

@@ -39,7 +39,6 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 
 from vertebraflow.anatomy import CONTROL_POINTS, ControlPointError  # noqa: F401  (re-exported)
-from vertebraflow.io.control_points import ControlPoints  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.fits import fit_rigid, fit_similarity
 from vertebraflow.personalisation.point_checks import MAX_COORDINATE_MM  # noqa: F401  (re-exported)
 from vertebraflow.personalisation.point_checks import PointSet as _PointSet

@@ -14,7 +14,7 @@ from vertebraflow.io import dicom
 from vertebraflow.meshing import cdt, decimate, marching_cubes
 from vertebraflow.segmentation import vertebra
 from vertebraflow.segmentation.quality import quality_text
-from vertebraflow.stages.standard import COMPARISON_FIELDS
+from vertebraflow.stages.mesh import COMPARISON_FIELDS
 
 
 def mesh_table():
