@@ -12,7 +12,7 @@ on those models (:mod:`vertebraflow.personalisation.control_points`):
 :func:`paper_subject_final_points`
     The reference paper's subject (Table 2 / Table 3, ``data/control_points/
     paper_subject{1,2}.csv``), read through the documented name mapping
-    (:data:`~vertebraflow.io.control_points.PAPER_NAMES`: front = superior, back = inferior,
+    (:data:`~vertebraflow.anatomy.PAPER_NAMES`: front = superior, back = inferior,
     the paper's left = the patient's right).  The paper gives initial points on *its*
     standard model and final points from stereo-radiography, both in the paper's own
     frame.  A similarity (scale, rotation, translation) is fitted mapping the paper's

@@ -10,7 +10,7 @@ paper_subject1 (L2), paper_subject2 (L1)
     points on the paper's model and final points from stereo-radiography, in the paper's
     own frame (not mm of our CT), with its names, read through the documented mapping
     (front = superior, back = inferior, the paper's left = the patient's right;
-    vertebraflow.io.control_points.PAPER_NAMES). A similarity (Umeyama: scale, rotation,
+    vertebraflow.anatomy.PAPER_NAMES). A similarity (Umeyama: scale, rotation,
     translation) maps the paper's initial points onto our detected points of the level
     (RMS ~5-6 mm); the subject's *displacements* (final - initial) are carried through its
     scale and rotation and added to our points (``transfer="displacement"``), so the

@@ -3,8 +3,8 @@
 ``detect_control_points(mask_image, surface)`` takes a binary SimpleITK mask of one
 vertebra (any spacing, origin, direction) and its surface, and returns
 ``{name: np.array([x, y, z])}`` in patient mm, LPS: the six stereo-radiographic points of Aubin et al. (1997) and
-Delorme et al. (2003) (:data:`~vertebraflow.io.control_points.CONTROL_POINTS`) and, unless
-``extended=False``, the extended set (:data:`~vertebraflow.io.control_points.EXTENDED`).
+Delorme et al. (2003) (:data:`~vertebraflow.anatomy.CONTROL_POINTS`) and, unless
+``extended=False``, the extended set (:data:`~vertebraflow.anatomy.EXTENDED`).
 Every point lies on the vertebra's surface (the ``surface`` given: the standard model's
 marching-cubes surface in the workflow).  Left is the patient's left (+x in LPS), also
 for a mirrored mask.  All directions are the vertebra's own (:mod:`.frame`: left, posterior,
@@ -282,7 +282,7 @@ def detect_control_points(mask_image, surface, *, label=None, extended=True, ret
     label : int, optional
         Use ``mask == label`` instead of ``mask != 0``.
     extended : bool
-        Also the extended set (:data:`~vertebraflow.io.control_points.EXTENDED`).
+        Also the extended set (:data:`~vertebraflow.anatomy.EXTENDED`).
     return_details : bool
         Return a :class:`ControlPointDetails` (points + frame, canal, pedicles, warnings).
 
