@@ -21,37 +21,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-import SimpleITK as sitk
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
+sys.path.insert(0, str(REPO / "tests"))   # the tests' masks, so both measure the same input
 
 from vertebraflow.io.control_points import read_point_pairs  # noqa: E402
 from vertebraflow.meshing import marching_cubes as surface  # noqa: E402
 from vertebraflow.personalisation.control_points import detect_control_points  # noqa: E402
 from vertebraflow.personalisation.kriging import KrigingDeformation  # noqa: E402
 from vertebraflow.workflow.config import schema_defaults  # noqa: E402
-
-LABELS = REPO / "data" / "ct" / "lumbar_ct_labels.nii.gz"
-LEVELS = {"L1": 31, "L2": 30, "L3": 29, "L4": 28, "L5": 27}
-
-
-def smooth_mask(label, spacing, sigma=1.5, margin_mm=6.0):
-    """One label of the 3 mm map as a smooth binary mask on a finer grid (as the tests make it)."""
-    m = sitk.Cast(sitk.ReadImage(str(LABELS)) == label, sitk.sitkFloat32)
-    z, y, x = np.nonzero(sitk.GetArrayFromImage(m))
-    mv = int(np.ceil(margin_mm / m.GetSpacing()[0]))
-    lo = np.maximum(np.array([x.min(), y.min(), z.min()]) - mv, 0)
-    hi = np.minimum(np.array([x.max(), y.max(), z.max()]) + 1 + mv, m.GetSize())
-    m = sitk.RegionOfInterest(m, [int(s) for s in hi - lo], [int(i) for i in lo])
-    m = sitk.SmoothingRecursiveGaussian(m, sigma)
-    old = np.array(m.GetSpacing())
-    size = [int(round(n * s / spacing)) for n, s in zip(m.GetSize(), old)]
-    d = np.array(m.GetDirection()).reshape(3, 3)
-    origin = np.array(m.GetOrigin()) + d @ ((spacing - old) / 2)
-    f = sitk.Resample(m, size, sitk.Transform(), sitk.sitkLinear, tuple(origin), (spacing,) * 3,
-                      m.GetDirection(), 0.0, sitk.sitkFloat32)
-    return sitk.Cast(f > 0.5, sitk.sitkUInt8)
+from test_control_points import LEVELS, smooth_mask  # noqa: E402
 
 
 def best_of(fn, repeat):
